@@ -71,12 +71,18 @@ class BC(OfflineAlgorithm):
         actor = self.policy.actor
         for _ in range(gradient_steps):
             expert_lp = union_lp = None
-            if self.beta > 0:
+            if self.beta == 1:
                 expert = self.expert_buffer.sample(batch_size)
                 expert_lp = actor.log_prob(expert.observations, expert.actions)
-            if self.beta < 1:
+            elif self.beta == 0:
                 union = self.union_buffer.sample(batch_size)
                 union_lp = actor.log_prob(union.observations, union.actions)
+            else:  # one forward pass over both batches
+                expert, union = self.expert_buffer.sample(batch_size), self.union_buffer.sample(batch_size)
+                log_prob = actor.log_prob(
+                    th.cat([expert.observations, union.observations]), th.cat([expert.actions, union.actions])
+                )
+                expert_lp, union_lp = log_prob.split(batch_size)
             loss = bc_beta_loss(expert_lp, union_lp, self.beta)
             self.actor_optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -123,6 +123,9 @@ class OfflinePolicy(BasePolicy):
     :param activation_fn: hidden activation
     :param absorbing: the networks take one extra absorbing-flag column (0 for every real state)
     :param state_dependent_std: see :class:`SquashedGaussianActor`
+    :param optimizer_class: the optimizer of every network
+    :param optimizer_kwargs: its keyword arguments; ``None`` gives Adam/AdamW ``fused=True`` (the same update in one
+        kernel: 8% more updates/s for DemoDICE and 15% for BC at [64, 64] on CPU, see benchmarks/throughput.py)
     """
 
     net_keys: tuple[str, ...] = ("pi",)
@@ -139,6 +142,8 @@ class OfflinePolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            optimizer_kwargs = {"fused": True}
         super().__init__(
             observation_space,
             action_space,
