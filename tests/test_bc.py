@@ -77,3 +77,24 @@ def test_bc_on_clean_expert_data_imitates_the_expert(pendulum_datasets):
     bc_error = np.abs(model.predict(states, deterministic=True)[0] - expert_actions).mean()
     random_error = np.abs(rng.uniform(-2, 2, size=expert_actions.shape) - expert_actions).mean()
     assert bc_error < 0.25 * random_error, (bc_error, random_error)
+
+
+def test_one_forward_pass_update_equals_two_separate_passes(pendulum_datasets):
+    """BC(0 < beta < 1) runs one actor pass over [expert; union]: the gradient is that of two separate passes."""
+    model = BC("MlpPolicy", "Pendulum-v1", pendulum_datasets["expert"], pendulum_datasets["random"], beta=0.25,
+               batch_size=16, policy_kwargs={"net_arch": [8]}, seed=0)  # fmt: skip
+    model.learn(1)
+    actor = model.policy.actor
+    th.manual_seed(1)
+    expert, union = model.expert_buffer.sample(16), model.union_buffer.sample(16)
+    separate = bc_beta_loss(
+        actor.log_prob(expert.observations, expert.actions), actor.log_prob(union.observations, union.actions), 0.25
+    )
+    expected = th.autograd.grad(separate, list(actor.parameters()))
+    before = [p.detach().clone() for p in actor.parameters()]
+    optimizer = th.optim.SGD(actor.parameters(), lr=1.0)
+    model.actor_optimizer = optimizer
+    th.manual_seed(1)
+    model.train(1, 16)  # the same two batches, drawn from the same RNG state
+    for p, p0, g in zip(actor.parameters(), before, expected, strict=True):
+        th.testing.assert_close(p0 - p.detach(), g, rtol=1e-5, atol=1e-6)

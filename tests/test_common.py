@@ -193,3 +193,13 @@ def test_tensorboard_runs_are_named_after_the_algorithm(algo, pendulum_datasets,
     cls, kwargs = algo
     make(cls, kwargs, pendulum_datasets, tensorboard_log=str(tmp_path)).learn(3)
     assert [p.name for p in tmp_path.iterdir()] == [f"{cls.__name__}_1"]
+
+
+def test_adam_is_fused_by_default_and_optimizer_kwargs_override_it(algo, pendulum_datasets):
+    cls, kwargs = algo
+    model = make(cls, kwargs, pendulum_datasets)
+    for name in model._optimizer_names:
+        assert getattr(model, f"{name}_optimizer").defaults["fused"] is True
+    plain = make(cls, kwargs, pendulum_datasets, policy_kwargs={"net_arch": [32], "optimizer_kwargs": {}})
+    for name in plain._optimizer_names:
+        assert not getattr(plain, f"{name}_optimizer").defaults["fused"]

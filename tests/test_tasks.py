@@ -87,7 +87,16 @@ def test_clear_errors(suite: str) -> None:
         make_task("M1", "Reacher-v5", namespace="nowhere")
     with pytest.raises(DataError, match="needed"):
         make_task("I3", "Pendulum-v1", namespace=suite, n_imperfect_expert=4)  # 1600 medium episodes asked, 10 held
+    with pytest.raises(DataError, match="empty D\\^I"):
+        make_task("RB", "Pendulum-v1", namespace=suite, n_non_expert=0)
     assert set(TASKS) == {"M1", "M2", "M3", "I1", "I2", "I3", "RB"}
+
+
+def test_clean_task_without_non_expert_episodes(suite: str) -> None:
+    """n_non_expert=0 gives a D^I of expert episodes only (a clean control for any algorithm)."""
+    expert_data, imperfect_data = make_task("M1", "Pendulum-v1", seed=0, namespace=suite, n_imperfect_expert=4, n_non_expert=0)
+    assert imperfect_data.n_episodes == 4 and (imperfect_data.source == SOURCE_EXPERT).all()
+    assert expert_data.n_episodes == 1
 
 
 def test_normalized_score(suite: str) -> None:

@@ -172,7 +172,10 @@ def make_task(
         parts.append(select_episodes(experts, chosen[n_expert:]).with_source(SOURCE_EXPERT))
     expert_steps = sum(len(p) for p in parts)
     picked = _non_expert_episodes(others, other_order, kind, n_non_expert, non_expert_fraction, expert_steps)
-    parts.append(select_episodes(others, picked).with_source(SOURCE_NON_EXPERT))
+    if len(picked) > 0:  # n_non_expert=0 (or fraction 0): D^I holds expert episodes only
+        parts.append(select_episodes(others, picked).with_source(SOURCE_NON_EXPERT))
+    if not parts:
+        raise DataError(f"Task {name} with n_imperfect_expert=0 and no non-expert episodes has an empty D^I: ask for some.")
     return expert_data, concatenate(parts)
 
 
