@@ -81,11 +81,12 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=10_000, help="updates between checkpoints")
     parser.add_argument("--checkpoint-dir", type=Path, default=Path("logs/stability"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (2 on an otherwise idle 2-core machine)")
     args = parser.parse_args()
-    th.set_num_threads(1)
+    th.set_num_threads(args.threads)
     expert = pendulum_arrays(1, True, seed=0)
     imperfect = joined(pendulum_arrays(40, True, seed=1000), pendulum_arrays(160, False, seed=2000))
-    settings = {k: v for k, v in vars(args).items() if k not in ("steps", "chunk", "checkpoint_dir")}
+    settings = {k: v for k, v in vars(args).items() if k not in ("steps", "chunk", "checkpoint_dir", "threads")}
     settings["other"] = "DemoDICE defaults (paper Table 1)"
     result_path = RESULTS / f"stability-net{args.net}.json"
     checkpoint = args.checkpoint_dir / f"net{args.net}-seed{args.seed}"
