@@ -1,7 +1,8 @@
 """Learning curves and tables of sweep results, like the paper's Figure 1.
 
 Curves: normalized score against gradient steps, mean and standard error over seeds, one panel per (env, task),
-one line per algorithm entry. Table: the final normalized score (mean of the last evaluations) as mean +- s.e.
+one line per algorithm entry, one legend below the panels. Tables: the final normalized score (mean of the last
+evaluations) as mean +- s.e., one table per env.
 Inputs are the sweep's JSON results and/or rl-zoo run folders written by ``sb3-demodice train``.
 """
 
@@ -88,24 +89,28 @@ def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | Non
     colors = {label: plt.get_cmap("tab10")(i % 10) for i, label in enumerate(labels)}
     cols = min(len(panels), 4)
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows + 0.6), squeeze=False, sharey=True)
     for index, (ax, ((env, task), lines)) in enumerate(zip(axes.flat, panels.items(), strict=False)):
+        seeds = sorted({len(runs) for runs in lines.values()})
         for label, runs in sorted(lines.items()):
             steps, mean, se = curve(runs)
-            ax.plot(steps, mean, color=colors[label], label=f"{label} (n={len(runs)})")
+            ax.plot(steps, mean, color=colors[label], label=label)
             ax.fill_between(steps, mean - se, mean + se, color=colors[label], alpha=0.2, linewidth=0)
         for level in (0.0, 100.0):
             ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
-        ax.set_title(f"{env} {task}")
+        ax.set_title(f"{env} {task} (seeds: {'/'.join(map(str, seeds))})", fontsize="medium")
         ax.set_xlabel("gradient steps")
         if index % cols == 0:
             ax.set_ylabel("normalized score")
-        ax.legend(fontsize="small")
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
+    # one legend for the figure, below the panels, so no line is hidden behind it
+    handles = [plt.Line2D([], [], color=colors[label], linewidth=2) for label in labels]
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small", frameon=False)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    legend_rows = -(-len(labels) // 5)
+    fig.tight_layout(rect=(0, 0.06 * legend_rows / rows, 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
@@ -114,19 +119,23 @@ def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | Non
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    """Markdown table of final normalized scores: one row per label, one column per (env, task), mean +- s.e. (n)."""
+    """Markdown tables of final normalized scores, one per env: a row per label, a column per task, mean +- s.e. (n)."""
     panels = group(results)
-    labels = sorted({label for lines in panels.values() for label in lines})
-    header = ["algorithm", *(f"{env} {task}" for env, task in panels)]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for label in labels:
-        cells = [label]
-        for runs_by_label in panels.values():
-            runs = runs_by_label.get(label, [])
-            if runs:
-                mean, se = mean_se(np.array([[run["final_normalized_score"]] for run in runs]))
-                cells.append(f"{mean[0]:.1f} ± {se[0]:.1f} (n={len(runs)})")
-            else:
-                cells.append("-")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    blocks = []
+    for env in dict.fromkeys(env for env, _ in panels):
+        columns = {key: lines for key, lines in panels.items() if key[0] == env}
+        labels = sorted({label for lines in columns.values() for label in lines})
+        header = ["algorithm", *(f"{env} {task}" for _, task in columns)]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for label in labels:
+            cells = [label]
+            for runs_by_label in columns.values():
+                runs = runs_by_label.get(label, [])
+                if runs:
+                    mean, se = mean_se(np.array([[run["final_normalized_score"]] for run in runs]))
+                    cells.append(f"{mean[0]:.1f} ± {se[0]:.1f} (n={len(runs)})")
+                else:
+                    cells.append("-")
+            lines.append("| " + " | ".join(cells) + " |")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)

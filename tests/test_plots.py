@@ -67,3 +67,14 @@ def test_plot_command_writes_png_and_table(results_dir: Path, tmp_path: Path, ca
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| demodice | 92.0 ± 1.2 (n=3)" in md.read_text()
     assert "mean of the last 3 evaluations" in capsys.readouterr().out
+
+
+def test_one_table_per_env(results_dir: Path) -> None:
+    results = load_results([results_dir])
+    other = [{**r, "env": "Reacher-v5", "run_dir": r["run_dir"] + "/r"} for r in results if r["task"] == "M3"]
+    blocks = table(results + other).split("\n\n")
+    assert [b.splitlines()[0] for b in blocks] == [
+        "| algorithm | Pendulum-v1 M1 | Pendulum-v1 M3 |",
+        "| algorithm | Reacher-v5 M3 |",
+    ]
+    assert blocks[1].splitlines()[2] == "| bc@beta=0 | 22.0 ± 1.2 (n=3) |"
