@@ -56,7 +56,7 @@ print(json.dumps({"transitions": len(data), "seconds": seconds, "rss_growth_byte
 def write_dataset(episodes: int, steps: int) -> None:
     from minari.data_collector import EpisodeBuffer
 
-    from sb3_demodice.data.collect import write_dataset as write
+    from sb3_demodice.data.storage import write_dataset as write
 
     rng = np.random.default_rng(0)
     buffers = [

@@ -29,7 +29,7 @@ from pathlib import Path
 import yaml
 
 from sb3_demodice import zoo
-from sb3_demodice.data.collect import dataset_exists, dataset_id
+from sb3_demodice.data.storage import dataset_exists, dataset_id
 from sb3_demodice.data.tasks import TASKS
 from sb3_demodice.sweep import LAST_K, RunSpec, Sweep, parse_seeds, run_sweep
 

@@ -27,8 +27,9 @@ def minari_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def pendulum_datasets(minari_root: Path) -> dict[str, str]:
     """Real Minari datasets written by Minari's writer: 12 scripted-expert and 30 random Pendulum-v1 episodes."""
-    from sb3_demodice.data.collect import rollout_episodes, write_dataset
+    from sb3_demodice.data.rollouts import rollout_episodes
     from sb3_demodice.data.scripted import pendulum_swing_up
+    from sb3_demodice.data.storage import write_dataset
 
     env = gym.make("Pendulum-v1")
     ids = {"expert": "test/pendulum/expert-v0", "random": "test/pendulum/random-v0"}

@@ -52,7 +52,8 @@ def test_minari_cache_makes_the_second_load_skip_hdf5(pendulum_datasets, monkeyp
 
 
 def test_minari_terminations_and_truncations_kept_apart(minari_root):
-    from sb3_demodice.data.collect import rollout_episodes, write_dataset
+    from sb3_demodice.data.rollouts import rollout_episodes
+    from sb3_demodice.data.storage import write_dataset
 
     env = gym.make("InvertedPendulum-v5", max_episode_steps=30)
     write_dataset("test/invpend/random-v0", rollout_episodes(env, None, 6, seed=0), "InvertedPendulum-v5")

@@ -1,4 +1,4 @@
-"""Batched rollouts for ``collect``: several envs step together so a policy sees batches of observations."""
+"""Rollouts for ``collect``: one env at a time, or several envs stepping together so a policy sees batches."""
 
 from __future__ import annotations
 
@@ -15,14 +15,50 @@ from sb3_demodice.data.scripted import pendulum_swing_up
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer
 
+#: A policy for rollouts: raw observation (obs_dim,) -> action in the env's units (act_dim,).
+PolicyFn = Callable[[np.ndarray], np.ndarray]
 #: A batched policy for rollouts: raw observations (K, obs_dim) -> actions in the env's units (K, act_dim).
 BatchPolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+def rollout_episodes(env: gym.Env, policy: PolicyFn | None, n_episodes: int, seed: int) -> list[EpisodeBuffer]:
+    """Run ``n_episodes`` episodes of ``policy`` (``None``: uniform random actions) with N+1 observations each."""
+    from minari.data_collector import EpisodeBuffer
+
+    env.action_space.seed(seed)
+    episodes = []
+    for i in range(n_episodes):
+        obs, _ = env.reset(seed=seed + i)
+        observations, actions, rewards, terminations, truncations = [obs], [], [], [], []
+        done = False
+        while not done:
+            action = env.action_space.sample() if policy is None else policy(obs)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            observations.append(obs)
+            actions.append(np.asarray(action, dtype=env.action_space.dtype))
+            rewards.append(float(reward))
+            terminations.append(bool(terminated))
+            truncations.append(bool(truncated))
+            done = terminated or truncated
+        episodes.append(
+            EpisodeBuffer(
+                id=i,
+                seed=seed + i,
+                observations=np.asarray(observations),
+                actions=np.asarray(actions),
+                rewards=rewards,
+                terminations=terminations,
+                truncations=truncations,
+                infos={},
+            )
+        )
+    return episodes
 
 
 def rollout_batched(
     env_id: str, policy: BatchPolicyFn | None, n_episodes: int, seed: int, n_envs: int = 16
 ) -> list[EpisodeBuffer]:
-    """Like :func:`~sb3_demodice.data.collect.rollout_episodes`, with ``n_envs`` envs stepping together (batched policy).
+    """Like :func:`rollout_episodes`, with ``n_envs`` envs stepping together (batched policy).
 
     Episode ``i`` is reset with seed ``seed + i`` and stored at position ``i`` whichever env ran it.
     """
