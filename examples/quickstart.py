@@ -49,7 +49,7 @@ def main() -> None:
             model.save(path)
             loaded = type(model).load(path)  # no env, no datasets: a saved model only needs its policy
             mean, std = evaluate_policy(loaded, env, n_eval_episodes=args.eval_episodes, deterministic=True)
-            scores[name] = (mean, std, normalized_score("Pendulum-v1", mean))
+            scores[name] = (mean, std, normalized_score("Pendulum-v1", mean, embedded=True))
     print("\nalgorithm     return (mean +- std)   normalized score")
     for name, (mean, std, score) in scores.items():
         print(f"{name:12s}  {mean:8.1f} +- {std:6.1f}   {score:6.1f}")

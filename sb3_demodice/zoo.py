@@ -102,10 +102,15 @@ def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Any]
     return explicit
 
 
-def score_reference(env_id: str, spec: dict[str, Any]) -> str:
-    """What the normalized score's reference returns come from: the expert dataset if named, else the env."""
-    named = spec.get("task_kwargs", {}).get("expert_dataset", spec.get("expert_data"))
-    return named if isinstance(named, str) else env_id
+def score_reference(env_id: str, spec: dict[str, Any]) -> dict[str, Any]:
+    """:func:`normalized_score`'s reference arguments for a run: the expert dataset if named, else the env with the
+    task's ``embedded`` and ``namespace``."""
+    task_kwargs = spec.get("task_kwargs", {})
+    named = task_kwargs.get("expert_dataset", spec.get("expert_data"))
+    if isinstance(named, str):
+        return {"env_or_dataset": named}
+    reference = {"env_or_dataset": env_id, "embedded": bool(task_kwargs.get("embedded", False))}
+    return {**reference, **({"namespace": task_kwargs["namespace"]} if "namespace" in task_kwargs else {})}
 
 
 class NormalizedScoreCallback(BaseCallback):
@@ -184,7 +189,8 @@ class OfflineExperimentManager(ExperimentManager):
 
     def normalize_returns(self, returns: np.ndarray) -> np.ndarray:
         """Episode returns (E,) -> normalized scores (E,), with this run's reference returns."""
-        return np.asarray(normalized_score(score_reference(self.env_name.gym_id, self.data_spec), returns)).reshape(-1)
+        reference = score_reference(self.env_name.gym_id, self.data_spec)
+        return np.asarray(normalized_score(returns=returns, **reference)).reshape(-1)
 
     def create_log_folder(self) -> None:
         super().create_log_folder()

@@ -111,8 +111,19 @@ def test_normalized_score(suite: str) -> None:
     assert normalized_score(f"{suite}/pendulum/expert-v0", high) == pytest.approx(100.0)
     with pytest.raises(DataError, match="ref_min_score"):
         reference_scores(f"{suite}/pendulum/replay-v0")  # written without reference scores
-    with pytest.raises(DataError, match="No reference returns for 'Swimmer-v5'"):
+    with pytest.raises(DataError, match="No reference returns for 'Swimmer-v5'.*embedded=True"):
         normalized_score("Swimmer-v5", 0.0)
+
+
+def test_reference_source_is_explicit(suite: str) -> None:
+    """Local and embedded references are other rollouts: each is used only when asked for, never as a fallback."""
+    local = reference_scores("Pendulum-v1", namespace=suite)
+    embedded_refs = reference_scores("Pendulum-v1", embedded=True)
+    assert local == reference_scores(f"{suite}/pendulum/expert-v0")
+    assert embedded_refs != local
+    assert normalized_score("Pendulum-v1", embedded_refs[1], embedded=True) == pytest.approx(100.0)
+    with pytest.raises(DataError, match="sb3-demodice collect Pendulum-v1"):
+        reference_scores("Pendulum-v1", namespace="nowhere")
 
 
 def test_embedded_pendulum_m3() -> None:
@@ -120,7 +131,7 @@ def test_embedded_pendulum_m3() -> None:
     expert_data, imperfect_data = make_task("M3", "Pendulum-v1", embedded=True)
     assert expert_data.n_episodes == 1 and imperfect_data.n_episodes == 100 + 400
     assert (imperfect_data.source == SOURCE_NON_EXPERT).sum() == 400 * 200
-    low, high = reference_scores("Pendulum-v1")
+    low, high = reference_scores("Pendulum-v1", embedded=True)
     assert low < -1000 and high > -200
 
 

@@ -142,3 +142,20 @@ def test_two_tune_workers_fill_one_study(tmp_path: Path, pendulum_datasets: dict
     assert len(trials) == 2
     assert len({trial.user_attrs["worker"] for trial in trials}) == 2
     assert all(0.0 <= trial.params["beta"] <= 1.0 for trial in trials)
+
+
+def test_score_reference_follows_the_task_data() -> None:
+    from sb3_demodice.zoo import score_reference
+
+    assert score_reference("Pendulum-v1", {"task": "M3", "task_kwargs": {"embedded": True}}) == {
+        "env_or_dataset": "Pendulum-v1",
+        "embedded": True,
+    }
+    assert score_reference("Pendulum-v1", {"task": "M3", "task_kwargs": {"namespace": "mine"}}) == {
+        "env_or_dataset": "Pendulum-v1",
+        "embedded": False,
+        "namespace": "mine",
+    }
+    assert score_reference("Hopper-v5", {"expert_data": "mujoco/hopper/expert-v0"}) == {
+        "env_or_dataset": "mujoco/hopper/expert-v0"
+    }

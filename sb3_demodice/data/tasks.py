@@ -179,23 +179,31 @@ def make_task(
     return expert_data, concatenate(parts)
 
 
-def reference_scores(env_or_dataset: str | MinariDataset) -> tuple[float, float]:
-    """(random, expert) mean returns: a dataset's ``ref_min_score``/``ref_max_score``; for an env id, D4RL's constants
-    (hopper, walker2d, halfcheetah, ant), else the local ``sb3demodice/<env>/expert-v0`` or the embedded data."""
+def reference_scores(
+    env_or_dataset: str | MinariDataset, embedded: bool = False, namespace: str = "sb3demodice"
+) -> tuple[float, float]:
+    """(random, expert) mean returns that define the normalized score.
+
+    A dataset id or ``MinariDataset``: its ``ref_min_score``/``ref_max_score``. An env id: the embedded data's when
+    ``embedded`` (score what you trained on with ``make_task(..., embedded=True)``), else D4RL's constants for
+    hopper, walker2d, halfcheetah and ant, else the local ``<namespace>/<env>/expert-v0``. Nothing falls back
+    silently from one source to another: local and embedded references differ (they are other rollouts).
+    """
     if isinstance(env_or_dataset, str) and "/" not in env_or_dataset:
         name = env_name(env_or_dataset)
-        if name in D4RL_REF_SCORES:
+        if embedded:
+            metadata = embedded_metadata(name, "expert")
+        elif name in D4RL_REF_SCORES:
             return D4RL_REF_SCORES[name]
-        try:
-            return reference_scores(dataset_id(env_or_dataset, "expert"))
-        except DataError:
+        else:
+            local = dataset_id(env_or_dataset, "expert", namespace)
             try:
-                metadata = embedded_metadata(name, "expert")
+                return reference_scores(local)
             except DataError:
                 raise DataError(
-                    f"No reference returns for '{env_or_dataset}': it is not one of D4RL's {sorted(D4RL_REF_SCORES)}, "
-                    f"and neither {dataset_id(env_or_dataset, 'expert')} nor embedded data exist. Run "
-                    f"`sb3-demodice collect {env_or_dataset}` or pass a dataset id with ref_min_score/ref_max_score."
+                    f"No reference returns for '{env_or_dataset}': it is not one of D4RL's {sorted(D4RL_REF_SCORES)} "
+                    f"and {local} is not stored here. Run `sb3-demodice collect {env_or_dataset}`, pass embedded=True "
+                    "for the embedded data, or pass a dataset id with ref_min_score/ref_max_score."
                 ) from None
     else:
         dataset = load_minari_dataset(env_or_dataset) if isinstance(env_or_dataset, str) else env_or_dataset
@@ -206,8 +214,10 @@ def reference_scores(env_or_dataset: str | MinariDataset) -> tuple[float, float]
     return float(low), float(high)
 
 
-def normalized_score(env_or_dataset: str | MinariDataset, returns: float | np.ndarray) -> float | np.ndarray:
-    """100 * (R - random) / (expert - random), with the reference returns of :func:`reference_scores`."""
-    low, high = reference_scores(env_or_dataset)
+def normalized_score(
+    env_or_dataset: str | MinariDataset, returns: float | np.ndarray, embedded: bool = False, namespace: str = "sb3demodice"
+) -> float | np.ndarray:
+    """100 * (R - random) / (expert - random): returns () or (E,), references from :func:`reference_scores`."""
+    low, high = reference_scores(env_or_dataset, embedded, namespace)
     score = 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)
     return float(score) if score.ndim == 0 else score
