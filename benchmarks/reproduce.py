@@ -31,7 +31,7 @@ import yaml
 from sb3_demodice import zoo
 from sb3_demodice.data.storage import dataset_exists, dataset_id
 from sb3_demodice.data.tasks import TASKS
-from sb3_demodice.sweep import LAST_K, RunSpec, Sweep, parse_seeds, run_sweep
+from sb3_demodice.sweep import RunSpec, Sweep, parse_seeds, run_sweep
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results" / "reproduce"
@@ -130,13 +130,11 @@ def replace_marked(path: Path, block: str) -> bool:
 
 
 def write_table(results_dir: Path, grid: list[RunSpec] | None = None) -> None:
-    from sb3_demodice.plots import load_results, plot_curves, table
+    from sb3_demodice.plots import load_results, plot_curves, table, table_note
 
     results = load_results([results_dir])
     figure = plot_curves(results, results_dir / "curves.png", "sb3-demodice on the local suite (zoo_configs budgets)")
-    last_k = sorted({result.get("last_k", LAST_K) for result in results})
-    note = f"Final normalized score: mean of the last {'/'.join(map(str, last_k))} evaluations; mean ± s.e. over seeds."
-    text = f"{table(results)}\n\n{note}\n"
+    text = f"{table(results)}\n\n{table_note(results)}\n"
     (results_dir / "table.md").write_text(text)
     hours = sum(result.get("seconds", 0.0) for result in results) / 3600
     progress = f"{len(results)} runs finished" + (f" of the {len(grid)} in the grid" if grid else "")

@@ -139,3 +139,9 @@ def table(results: list[dict[str, Any]]) -> str:
             lines.append("| " + " | ".join(cells) + " |")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
+
+
+def table_note(results: list[dict[str, Any]], last_k: int = LAST_K) -> str:
+    """The line under a :func:`table`: how many evaluations each final score averages (``last_k`` where unrecorded)."""
+    counts = sorted({result.get("last_k", last_k) for result in results})
+    return f"Final normalized score: mean of the last {'/'.join(map(str, counts))} evaluations; mean ± s.e. over seeds."

@@ -133,13 +133,12 @@ def add_sweep(subparsers: argparse._SubParsersAction) -> None:
 
 @_guard
 def run_plot(args: argparse.Namespace) -> None:
-    from sb3_demodice.plots import load_results, plot_curves, table
+    from sb3_demodice.plots import load_results, plot_curves, table, table_note
 
     results = load_results(args.paths, args.last_k)
     print(f"figure: {plot_curves(results, args.output, args.title)}")
     text = table(results)
-    last_k = sorted({result.get("last_k", args.last_k) for result in results})
-    note = f"Final normalized score: mean of the last {'/'.join(map(str, last_k))} evaluations; mean ± s.e. over seeds."
+    note = table_note(results, args.last_k)
     if args.table:
         Path(args.table).write_text(f"{text}\n\n{note}\n")
     print(f"{text}\n\n{note}")
