@@ -1,0 +1,107 @@
+"""Why DemoDICE fails on InvertedPendulum-v5 M3: where the weights of Eq. 20 go when episodes end early.
+
+Trains DemoDICE with the zoo_configs entry of the env (the grid's settings) and, every ``--steps / 4`` updates,
+computes w = exp(A_nu / (1 + alpha)) (Eq. 20, normalised to mean 1) on every transition of the union D^U and
+reports the share of the total weight held by
+
+- ``expert``: transitions of expert-labelled episodes;
+- ``non_expert_early``: non-expert transitions in the first 10 steps of their episode (where random and expert
+  episodes share their states);
+- ``pre_terminal``: the non-expert transitions whose next state is terminal (the absorbing state, with
+  absorbing states on);
+- ``absorbing``: the absorbing -> absorbing transitions;
+
+with the mean reward r (Eq. 14) of each group, nu at the absorbing state and the normalized score (10 episodes).
+Variants (``--variant``): ``normalized`` (default: observations normalised by D^I's statistics, as the official
+code) and ``raw`` (``normalize_observations=None``).
+
+    python benchmarks/absorbing_probe.py --steps 8000 --variant normalized
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_demodice import DemoDICE, zoo
+from sb3_demodice.common.buffers import SOURCE_EXPERT
+from sb3_demodice.common.losses import discriminator_reward
+from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.demodice.demodice import advantage
+
+VARIANTS = {"normalized": {}, "raw": {"normalize_observations": None}}
+RESULTS = Path(__file__).parent / "results" / "absorbing_probe.json"
+EARLY = 10
+
+
+def steps_in_episode(episode_ids: np.ndarray) -> np.ndarray:
+    """Position of each transition in its episode, 0 for the first: (N,) ids, consecutive per episode -> (N,)."""
+    starts = np.flatnonzero(np.r_[True, episode_ids[1:] != episode_ids[:-1]])
+    lengths = np.diff(np.r_[starts, len(episode_ids)])
+    return np.arange(len(episode_ids)) - np.repeat(starts, lengths)
+
+
+def weight_shares(model: DemoDICE) -> dict[str, float]:
+    """The figures of the module docstring on the whole union (real rows first, then the appended absorbing rows)."""
+    union, buffer = model.union_data, model.union_buffer
+    n = len(union)
+    with th.no_grad():
+        reward = discriminator_reward(model.policy.discriminator(buffer.observations, buffer.actions))
+        nu, next_nu = model.policy.nu(buffer.observations), model.policy.nu(buffer.next_observations)
+        adv = advantage(reward, nu, next_nu, buffer.terminations, model.gamma) / (1.0 + model.alpha)
+        weights = th.exp(adv - adv.max()).numpy()
+    weights = weights / weights.mean()
+    reward, nu = reward.numpy(), nu.numpy()
+    non_expert = np.r_[union.source != SOURCE_EXPERT, np.zeros(len(buffer) - n, dtype=bool)]
+    groups = {
+        "expert": np.r_[union.source == SOURCE_EXPERT, np.zeros(len(buffer) - n, dtype=bool)],
+        "non_expert_early": non_expert & np.r_[steps_in_episode(union.episode_ids) < EARLY, np.zeros(len(buffer) - n, bool)],
+        "pre_terminal": non_expert & np.r_[union.terminations, np.zeros(len(buffer) - n, dtype=bool)],
+        "absorbing": np.r_[np.zeros(n, dtype=bool), np.ones(len(buffer) - n, dtype=bool)],
+    }
+    figures = {}
+    for name, mask in groups.items():
+        if mask.any():
+            figures[f"share_{name}"] = float(weights[mask].sum() / weights.sum())
+            figures[f"reward_{name}"] = float(reward[mask].mean())
+    if groups["absorbing"].any():
+        figures["nu_absorbing"] = float(nu[groups["absorbing"]].mean())
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--task", default="M3")
+    parser.add_argument("--steps", type=int, default=8000)
+    parser.add_argument("--variant", choices=list(VARIANTS), default="normalized")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    config = yaml.safe_load(zoo.default_config("demodice").read_text())
+    entry = dict(config.get(args.env, config["default"]))
+    for key in ("n_timesteps", "policy", "task"):
+        entry.pop(key, None)
+    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    expert, imperfect = make_task(args.task, args.env, seed=args.seed)
+    model = DemoDICE("MlpPolicy", args.env, expert, imperfect, seed=args.seed, **entry, **VARIANTS[args.variant])
+    rows = []
+    for _ in range(4):
+        model.learn(args.steps // 4, reset_num_timesteps=False)
+        returns, _ = evaluate_policy(model, gym.make(args.env), n_eval_episodes=10)
+        rows.append({"step": model.num_timesteps, "score": float(normalized_score(args.env, returns)), **weight_shares(model)})
+        print(json.dumps({key: round(value, 4) for key, value in rows[-1].items()}), flush=True)
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results[f"{args.env}-{args.task}-{args.variant}-seed{args.seed}-steps{args.steps}"] = rows
+    RESULTS.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
