@@ -1,0 +1,42 @@
+"""benchmarks/reproduce.py's table step: the generated block is replaced in place, and only from the default folder."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks" / "reproduce.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_replace_marked_rewrites_only_the_block(reproduce, tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    page.write_text(f"head\n{reproduce.BEGIN}\nold table\n{reproduce.END}\ntail\n")
+    assert reproduce.replace_marked(page, "new table")
+    assert page.read_text() == f"head\n{reproduce.BEGIN}\nnew table\n{reproduce.END}\ntail\n"
+    unmarked = tmp_path / "unmarked.md"
+    unmarked.write_text("no markers here\n")
+    assert not reproduce.replace_marked(unmarked, "new table")
+    assert unmarked.read_text() == "no markers here\n"
+
+
+def test_table_of_another_folder_leaves_the_published_pages_alone(reproduce, tmp_path: Path) -> None:
+    runs = sorted((ROOT / "benchmarks" / "results" / "reproduce").glob("demodice__Reacher-v5__M3__seed*.json"))
+    assert runs, "the committed Reacher-v5 M3 DemoDICE results are the fixture"
+    for path in runs:
+        shutil.copy(path, tmp_path / path.name)
+    before = {path: path.read_text() for path in reproduce.MARKED}
+    reproduce.write_table(tmp_path)
+    assert "Reacher-v5 M3" in (tmp_path / "table.md").read_text()
+    assert (tmp_path / "curves.png").stat().st_size > 0
+    assert {path: path.read_text() for path in reproduce.MARKED} == before
