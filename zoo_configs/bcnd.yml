@@ -50,3 +50,15 @@ Reacher-v5:
   batch_size: 128
   learning_rate: 1.0e-4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# The paper's env (17-d observations, 6-d actions, 1000-step episodes, no early end): same local budget.
+HalfCheetah-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  n_policies: 5
+  n_iterations: 5
+  policy_steps: 1200
+  batch_size: 128
+  learning_rate: 1.0e-4
+  policy_kwargs: "dict(net_arch=[64, 64])"

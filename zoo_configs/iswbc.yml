@@ -49,3 +49,15 @@ Reacher-v5:
   discriminator_gradient_penalty: 10.0
   weight_threshold: 0.0
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# The paper's env (17-d observations, 6-d actions, 1000-step episodes, no early end): same local budget.
+HalfCheetah-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  learning_rate: 3.0e-4
+  discriminator_learning_rate: 3.0e-4
+  batch_size: 256
+  discriminator_gradient_penalty: 10.0
+  weight_threshold: 0.0
+  policy_kwargs: "dict(net_arch=[64, 64])"

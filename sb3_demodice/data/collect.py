@@ -40,7 +40,8 @@ _SEED_OFFSETS = {"random": 100_000, "expert": 200_000, "medium": 300_000, "snaps
 
 @dataclass(frozen=True)
 class EnvDefaults:
-    """Per-env defaults of ``collect``, chosen so the local suite regenerates in under 30 minutes on 2 CPU cores.
+    """Per-env defaults of ``collect``, chosen so each env of the local suite regenerates on a 2-core CPU: under 15
+    minutes for the three small envs, about an hour of one core for HalfCheetah-v5 (its SAC expert).
 
     :param expert: the default expert: ``"sac"``, ``"ppo"`` or ``"scripted"``
     :param training: per algorithm, (training budget in env steps, keyword arguments of the SB3 algorithm);
@@ -68,6 +69,8 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
     # SAC ([64, 64], 10k steps) stalled at a return of ~100 here; PPO reaches 1000 by ~30k steps
     "InvertedPendulum-v5": EnvDefaults("ppo", {"ppo": (40_000, {})}),
     "Reacher-v5": EnvDefaults("sac", {"sac": (20_000, _SMALL_SAC)}),
+    # SB3's SAC ([256, 256]) reached a return of ~5900 by 80k steps here, ~1 h of one core (D4RL's expert: 12135)
+    "HalfCheetah-v5": EnvDefaults("sac", {"sac": (80_000, {})}),
 }
 
 
