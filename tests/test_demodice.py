@@ -9,6 +9,7 @@ mu(s): exact for this policy class, so the extracted policy must approach pi* it
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import defaultdict
 from typing import Any
@@ -21,7 +22,7 @@ from scipy.optimize import minimize
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_demodice import DemoDICE, NonFiniteError
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT
+from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, TransitionBatch
 from sb3_demodice.common.losses import (
     discriminator_loss,
     discriminator_objective,
@@ -30,7 +31,13 @@ from sb3_demodice.common.losses import (
     interpolate,
 )
 from sb3_demodice.data.loader import load_transitions
-from sb3_demodice.demodice.demodice import actor_loss, advantage, nu_loss_terms, weight_source_sums
+from sb3_demodice.demodice.demodice import (
+    absorbing_log_ratio,
+    actor_loss,
+    advantage,
+    nu_loss_terms,
+    weight_source_sums,
+)
 
 N_STATES, N_ACTIONS, GAMMA, ALPHA = 5, 3, 0.9, 1.0
 #: Pre-tanh action vectors of the three discrete actions: corners of a triangle, so barycentric coordinates exist.
@@ -459,3 +466,80 @@ def test_fused_nu_pass_has_the_gradient_of_the_plain_statement(pendulum_datasets
     plain = th.autograd.grad(sum(nu_loss_terms(nu(initial), adv, model.alpha, model.gamma)) + penalty, params)
     for a, b in zip(fused, plain, strict=True):
         th.testing.assert_close(a, b)
+
+
+# ---------------------------------------------------------------------------------------------- absorbing state
+
+
+def terminal_episodes(data: Any) -> Any:
+    """The same transitions with each episode's last one terminal (as if every episode had failed)."""
+    last = np.r_[data.episode_ids[1:] != data.episode_ids[:-1], True]
+    return dataclasses.replace(data, terminations=last, truncations=np.zeros_like(last))
+
+
+def whole_union(model: DemoDICE) -> TransitionBatch:
+    b = model.union_buffer
+    return TransitionBatch(b.observations, b.actions, b.next_observations, b.terminations, b.source)
+
+
+def test_absorbing_log_ratio() -> None:
+    assert absorbing_log_ratio(th.tensor([False, False]), th.tensor([True, False, False, False])) == -math.inf
+    assert absorbing_log_ratio(th.tensor([True, False]), th.tensor([True, False, False, False])) == pytest.approx(math.log(2))
+    assert math.isnan(absorbing_log_ratio(th.tensor([True]), th.tensor([False, False])))
+
+
+def test_exact_absorbing_reward_gives_no_weight_to_falling_when_the_expert_never_falls(
+    pendulum_datasets: dict[str, str],
+) -> None:
+    """D^E never terminates, so d^E(absorbing) = 0: every transition into the absorbing state gets advantage -inf
+    (weight 0) and training stays finite; with absorbing_reward="discriminator" they keep c's reward."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    random_part = imperfect.source == SOURCE_NON_EXPERT
+    assert random_part.any() and not random_part.all()
+    imperfect = terminal_episodes(imperfect)
+    imperfect = dataclasses.replace(imperfect, terminations=imperfect.terminations & random_part)
+    kwargs = {"policy_kwargs": {"net_arch": [8]}, "batch_size": 64, "seed": 0}
+    model = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **kwargs).learn(20, log_interval=10)
+    assert model._absorbing_log_ratio == -math.inf
+    union = whole_union(model)
+    into_absorbing = union.next_observations[:, -1] > 0.5
+    assert into_absorbing.sum() == 2 * imperfect.terminations.sum()  # the terminal transitions and the absorbing loops
+    model._log_values = defaultdict(list)
+    with th.no_grad():
+        logits = model.policy.discriminator(union.observations, union.actions)
+    reward, mask = model._reward(union, logits)
+    _, adv = model._nu_loss(model.expert_buffer.sample(len(union.observations)), union, reward, mask)
+    adv = adv.detach()
+    _, weights = actor_loss(th.zeros_like(adv), adv, model.alpha)
+    assert th.equal(mask, into_absorbing)
+    assert th.isneginf(adv[into_absorbing]).all() and th.isfinite(adv[~into_absorbing]).all()
+    assert (weights[into_absorbing] == 0).all() and (weights[~into_absorbing] > 0).all()
+    official = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, absorbing_reward="discriminator", **kwargs)
+    official._prepare_buffers()
+    reward, mask = official._reward(union, logits)
+    assert mask is None and th.equal(reward, discriminator_reward(logits))
+
+
+def test_exact_absorbing_reward_when_the_expert_also_terminates(pendulum_datasets: dict[str, str]) -> None:
+    """Both sets reach the absorbing state: its reward is the log ratio of its frequencies, elsewhere c's reward."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    expert, imperfect = terminal_episodes(expert), terminal_episodes(imperfect)
+    model = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, policy_kwargs={"net_arch": [8]})
+    model._prepare_buffers()
+    p_expert = 1 / (len(expert) + 1)  # one episode: one absorbing row appended
+    n_union = len(expert) + len(imperfect)
+    k_union = expert.terminations.sum() + imperfect.terminations.sum()
+    assert model._absorbing_log_ratio == pytest.approx(math.log(p_expert / (k_union / (n_union + k_union))), rel=1e-5)
+    union = whole_union(model)
+    logits = th.zeros(len(union.observations))
+    reward, mask = model._reward(union, logits)
+    absorbing = union.observations[:, -1] > 0.5
+    assert mask is None and absorbing.sum() == k_union
+    assert th.allclose(reward[absorbing], th.tensor(model._absorbing_log_ratio))
+    assert th.equal(reward[~absorbing], discriminator_reward(logits)[~absorbing])
+
+
+def test_absorbing_reward_is_checked(pendulum_datasets: dict[str, str]) -> None:
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    with pytest.raises(ValueError, match="absorbing_reward must be one of"):
+        DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, absorbing_reward="zero")

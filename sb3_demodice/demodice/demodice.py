@@ -36,6 +36,22 @@ def advantage(reward: th.Tensor, nu: th.Tensor, next_nu: th.Tensor, terminations
     return reward + gamma * (1.0 - terminations) * next_nu - nu
 
 
+#: Where the absorbing state's reward comes from (see :class:`DemoDICE`).
+ABSORBING_REWARDS = ("exact", "discriminator")
+
+
+def absorbing_log_ratio(expert_absorbing: th.Tensor, union_absorbing: th.Tensor) -> float:
+    """Exact r = log d^E/d^U of the absorbing state, a single point: the log ratio of its frequencies in the two sets.
+
+    expert_absorbing (N_E,), union_absorbing (N_U,) bool -> a float; -inf when D^E never reaches it, nan when D^U
+    holds no absorbing row (nothing to set).
+    """
+    expert, union = expert_absorbing.float().mean().item(), union_absorbing.float().mean().item()
+    if union == 0.0:
+        return math.nan
+    return math.log(expert / union) if expert > 0.0 else -math.inf
+
+
 def nu_loss_terms(initial_nu: th.Tensor, adv: th.Tensor, alpha: float, gamma: float) -> tuple[th.Tensor, th.Tensor]:
     """The two terms of L~(nu; r), Eq. 17, on a batch; their sum is the loss. initial_nu (B0,), adv (B,) -> 2 scalars.
 
@@ -75,6 +91,15 @@ class DemoDICE(OfflineAlgorithm):
     As in the official code, Eq. 17 is estimated with the sampled s' of each transition inside the exponential:
     exact for deterministic transitions, biased (Jensen) under stochastic ones.
 
+    The absorbing state (``absorbing=True``, the default) is one point, so ``absorbing_reward="exact"`` (default) takes
+    its r as the exact log ratio of its frequencies in D^E and D^U instead of reading it off c: c and nu are smooth
+    and the absorbing point (zeros, flag 1) sits at the normalised data mean, next to the expert's states, so they
+    rate it like an expert state and falling becomes a jump back to expert value (benchmarks/absorbing_probe.py:
+    on InvertedPendulum-v5 M3 the transitions into it carried 6-81% of the weight of Eq. 20). When D^E never
+    terminates this r is -inf, its value too, and the weight of every transition into the absorbing state is 0, as at
+    the optimum of Eq. 17 (d^*(absorbing) = 0 forces zero flow into it). ``absorbing_reward="discriminator"`` is the
+    official code's c everywhere.
+
     ``pretrain_discriminator_steps=0`` (default) trains c jointly with nu and the actor: the paper's results come
     from the official code, which trains jointly, and the paper gives no pretraining length to copy. With
     ``pretrain_discriminator_steps=K`` the first K updates of the model (counted by ``_n_updates``, across ``learn``
@@ -95,6 +120,7 @@ class DemoDICE(OfflineAlgorithm):
     :param discriminator_gradient_penalty: coefficient of the WGAN-GP penalty on r (paper 10; official code 0.1)
     :param nu_gradient_penalty: coefficient of the squared gradient norm of nu (paper and official code 1e-4)
     :param pretrain_discriminator_steps: train c alone for this many first updates, then freeze it (0: joint)
+    :param absorbing_reward: ``"exact"`` (the absorbing state's r from frequencies) or ``"discriminator"`` (from c)
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
     """
@@ -118,6 +144,7 @@ class DemoDICE(OfflineAlgorithm):
         discriminator_gradient_penalty: float = 10.0,
         nu_gradient_penalty: float = 1e-4,
         pretrain_discriminator_steps: int = 0,
+        absorbing_reward: str = "exact",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -125,6 +152,8 @@ class DemoDICE(OfflineAlgorithm):
             raise ValueError(f"Need alpha >= 0 and 0 <= gamma < 1, got alpha={alpha}, gamma={gamma}.")
         if discriminator_gradient_penalty < 0 or nu_gradient_penalty < 0 or pretrain_discriminator_steps < 0:
             raise ValueError("Gradient penalty coefficients and pretrain_discriminator_steps must be >= 0.")
+        if absorbing_reward not in ABSORBING_REWARDS:
+            raise ValueError(f"absorbing_reward must be one of {ABSORBING_REWARDS}, got {absorbing_reward!r}.")
         super().__init__(
             policy, env, expert_data, imperfect_data, learning_rate, batch_size, _init_setup_model=_init_setup_model, **kwargs
         )
@@ -135,6 +164,8 @@ class DemoDICE(OfflineAlgorithm):
         self.discriminator_gradient_penalty = discriminator_gradient_penalty
         self.nu_gradient_penalty = nu_gradient_penalty
         self.pretrain_discriminator_steps = pretrain_discriminator_steps
+        self.absorbing_reward = absorbing_reward
+        self._absorbing_log_ratio = math.nan
         self._weight_sums: th.Tensor | None = None
         if _init_setup_model:
             self._setup_model()
@@ -146,7 +177,28 @@ class DemoDICE(OfflineAlgorithm):
         self._weight_sums = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_weight_sums"]
+        return [*super()._excluded_save_params(), "_weight_sums", "_absorbing_log_ratio"]
+
+    def _prepare_buffers(self) -> None:
+        super()._prepare_buffers()
+        self._absorbing_log_ratio = math.nan
+        if self.absorbing and self.absorbing_reward == "exact":
+            flag = -1  # the absorbing flag column of the network layout
+            self._absorbing_log_ratio = absorbing_log_ratio(
+                self.expert_buffer.observations[:, flag] > 0.5, self.union_buffer.observations[:, flag] > 0.5
+            )
+
+    def _reward(self, union: TransitionBatch, union_logits: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
+        """Eq. 14 on the union batch (detached), with the exact absorbing reward where it applies.
+
+        Returns (reward (B,), mask (B,) of the transitions into the absorbing state whose advantage is -inf, or None).
+        """
+        reward = discriminator_reward(union_logits)
+        if math.isnan(self._absorbing_log_ratio):
+            return reward, None
+        if self._absorbing_log_ratio == -math.inf:
+            return reward, union.next_observations[:, -1] > 0.5
+        return th.where(union.observations[:, -1] > 0.5, self._absorbing_log_ratio, reward), None
 
     # ------------------------------------------------------------------ losses on batches
 
@@ -163,8 +215,13 @@ class DemoDICE(OfflineAlgorithm):
         self._record("train/discriminator_accuracy", discriminator_accuracy(terms.expert_logits, terms.union_logits))
         return terms
 
-    def _nu_loss(self, expert: TransitionBatch, union: TransitionBatch, reward: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Eq. 17 plus the gradient penalty on nu; returns (loss, advantage (B,) with nu's graph)."""
+    def _nu_loss(
+        self, expert: TransitionBatch, union: TransitionBatch, reward: th.Tensor, into_absorbing: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Eq. 17 plus the gradient penalty on nu; returns (loss, advantage (B,) with nu's graph).
+
+        ``into_absorbing`` (B,) bool: transitions whose advantage is -inf (weight 0), see :meth:`_reward`.
+        """
         b = union.observations.shape[0]
         nu = self.policy.nu
         points = union.observations
@@ -178,6 +235,8 @@ class DemoDICE(OfflineAlgorithm):
         nu_points = nu(points)
         initial_and_next = nu(th.cat([self.union_buffer.sample_initial(b), union.next_observations]))
         adv = advantage(reward, nu_points[:b], initial_and_next[b:], union.terminations, self.gamma)
+        if into_absorbing is not None:
+            adv = th.where(into_absorbing, -math.inf, adv)
         initial_term, log_mean_exp_term = nu_loss_terms(initial_and_next[:b], adv, self.alpha, self.gamma)
         loss = initial_term + log_mean_exp_term
         self._record("train/nu_loss", loss)
@@ -228,8 +287,8 @@ class DemoDICE(OfflineAlgorithm):
                 with th.no_grad():
                     union_logits = self.policy.discriminator(union.observations, union.actions)
                 names = ()
-            reward = discriminator_reward(union_logits)  # Eq. 14, detached: no gradient into c
-            nu_loss, adv = self._nu_loss(expert, union, reward)
+            reward, into_absorbing = self._reward(union, union_logits)  # Eq. 14, detached: no gradient into c
+            nu_loss, adv = self._nu_loss(expert, union, reward, into_absorbing)
             losses += [nu_loss, self._actor_loss(union, adv)]
             self._step(th.stack(losses).sum(), (*names, "nu", "actor"))
 
