@@ -69,7 +69,8 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
     # SAC ([64, 64], 10k steps) stalled at a return of ~100 here; PPO reaches 1000 by ~30k steps
     "InvertedPendulum-v5": EnvDefaults("ppo", {"ppo": (40_000, {})}),
     "Reacher-v5": EnvDefaults("sac", {"sac": (20_000, _SMALL_SAC)}),
-    # SB3's SAC ([256, 256]) reached a return of ~5900 by 80k steps here, ~1 h of one core (D4RL's expert: 12135)
+    # SB3's SAC ([256, 256]), seed 0, reached a return of only 802.5 in 80k steps here (57 min of one core; the env's
+    # reward_threshold is 4800, D4RL's expert 12135): a modest, consistent demonstrator; pass -n for a stronger one
     "HalfCheetah-v5": EnvDefaults("sac", {"sac": (80_000, {})}),
 }
 
