@@ -15,6 +15,7 @@ skipped, so the script resumes where it stopped. ``--table`` rebuilds table.md a
     python benchmarks/reproduce.py --dry-run                      # grid size and estimated time
     python benchmarks/reproduce.py --envs Pendulum-v1 --tasks M3  # a part of the grid (resumable)
     python benchmarks/reproduce.py --table                        # table.md + curves.png from the results
+    python benchmarks/reproduce.py --rescore --table              # first recompute scores (see rescore)
 
 Results of other sweeps (e.g. benchmarks/results/pendulum-m3, capped at 20000 steps) are not reused: their budgets
 differ from the configs', so their specs differ and they would not count as finished here.
@@ -26,6 +27,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from sb3_demodice import zoo
@@ -120,6 +122,31 @@ def dry_run(sweep: Sweep, workers: int) -> None:
     print(f"(steps/s: {', '.join(f'{k} {v:.0f}' for k, v in sorted(rates.items()))}; measured ones include evaluations)")
 
 
+def rescore(results_dir: Path) -> list[str]:
+    """Recompute every result's normalized scores from its episode returns with the references of the data it
+    trained on (:func:`sb3_demodice.zoo.score_reference` on its config); rewrite the files that change.
+
+    For results scored before that rule (the paper's envs were scored against D4RL's constants even on local
+    data). Each rewritten file records its ``reference_returns`` (random, expert) and ``rescored: true``.
+    """
+    from sb3_demodice.data.tasks import normalized_score, reference_scores
+
+    changed = []
+    for path in sorted(results_dir.glob("*.json")):
+        result = json.loads(path.read_text())
+        reference = zoo.score_reference(result["env"], result["config"])
+        scores = normalized_score(**reference, returns=np.asarray(result["eval"]["returns"]))
+        if np.allclose(scores, result["eval"]["normalized_scores"]):
+            continue
+        result["eval"]["normalized_scores"] = scores.tolist()
+        result["eval"]["mean_normalized_score"] = scores.mean(axis=1).tolist()
+        result["final_normalized_score"] = float(scores.mean(axis=1)[-result["last_k"] :].mean())
+        result["reference_returns"], result["rescored"] = list(reference_scores(**reference)), True
+        path.write_text(json.dumps(result, indent=1))
+        changed.append(path.name)
+    return changed
+
+
 def replace_marked(path: Path, block: str) -> bool:
     """Replace the text between BEGIN and END in ``path`` by ``block``; False (file untouched) if a marker is missing."""
     text = path.read_text() if path.exists() else ""
@@ -161,9 +188,15 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--dry-run", action="store_true", help="print the grid size and an estimated time; run nothing")
     parser.add_argument("--table", action="store_true", help="only rebuild table.md and curves.png from the JSON")
+    parser.add_argument("--rescore", action="store_true", help="recompute normalized scores from the returns (see rescore)")
     args = parser.parse_args()
     grid = build_grid(args)
     whole = all(getattr(args, key) == parser.get_default(key) for key in ("envs", "tasks", "algos", "seeds"))
+    if args.rescore:
+        changed = rescore(args.results_dir)
+        print(f"rescored {len(changed)} results: {', '.join(changed) or 'none changed'}")
+        if not args.table:
+            return
     if args.table:
         write_table(args.results_dir, grid if whole else None)
         return

@@ -38,6 +38,7 @@ from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
 from sb3_demodice.common.buffers import DataError  # noqa: E402
+from sb3_demodice.data.storage import dataset_id  # noqa: E402
 from sb3_demodice.data.tasks import make_task, normalized_score  # noqa: E402
 from sb3_demodice.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
 
@@ -103,14 +104,18 @@ def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Any]
 
 
 def score_reference(env_id: str, spec: dict[str, Any]) -> dict[str, Any]:
-    """:func:`normalized_score`'s reference arguments for a run: the expert dataset if named, else the env with the
-    task's ``embedded`` and ``namespace``."""
+    """:func:`normalized_score`'s reference arguments for a run: those of the expert data it trained on.
+
+    The expert dataset if named; the embedded data for ``embedded`` tasks; else the task's local
+    ``<namespace>/<env>/expert-v0``, even for the paper's envs (a local HalfCheetah expert is not D4RL's).
+    """
     task_kwargs = spec.get("task_kwargs", {})
     named = task_kwargs.get("expert_dataset", spec.get("expert_data"))
     if isinstance(named, str):
         return {"env_or_dataset": named}
-    reference = {"env_or_dataset": env_id, "embedded": bool(task_kwargs.get("embedded", False))}
-    return {**reference, **({"namespace": task_kwargs["namespace"]} if "namespace" in task_kwargs else {})}
+    if task_kwargs.get("embedded", False):
+        return {"env_or_dataset": env_id, "embedded": True}
+    return {"env_or_dataset": dataset_id(env_id, "expert", task_kwargs.get("namespace", "sb3demodice"))}
 
 
 class NormalizedScoreCallback(BaseCallback):

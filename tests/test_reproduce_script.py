@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,3 +42,25 @@ def test_table_of_another_folder_leaves_the_published_pages_alone(reproduce, tmp
     assert "Reacher-v5 M3" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert {path: path.read_text() for path in reproduce.MARKED} == before
+
+
+def test_rescore_recomputes_scores_from_the_returns_once(reproduce, tmp_path: Path) -> None:
+    """A result scored against other references gets the ones of its data (here the embedded Pendulum-v1 data)."""
+    from sb3_demodice.data.tasks import normalized_score
+
+    returns = [[-900.0, -700.0], [-300.0, -200.0], [-160.0, -150.0]]
+    result = {
+        "env": "Pendulum-v1",
+        "config": {"task": "M3", "task_kwargs": {"embedded": True}},
+        "eval": {"returns": returns, "normalized_scores": [[0.0, 0.0]] * 3, "mean_normalized_score": [0.0] * 3},
+        "last_k": 2,
+        "final_normalized_score": 0.0,
+    }
+    (tmp_path / "run.json").write_text(json.dumps(result))
+    assert reproduce.rescore(tmp_path) == ["run.json"]
+    rescored = json.loads((tmp_path / "run.json").read_text())
+    expected = normalized_score("Pendulum-v1", np.asarray(returns), embedded=True)
+    np.testing.assert_allclose(rescored["eval"]["normalized_scores"], expected)
+    assert rescored["final_normalized_score"] == pytest.approx(expected.mean(axis=1)[-2:].mean())
+    assert rescored["rescored"] and len(rescored["reference_returns"]) == 2
+    assert reproduce.rescore(tmp_path) == []  # nothing left to change

@@ -152,10 +152,10 @@ def test_score_reference_follows_the_task_data() -> None:
         "embedded": True,
     }
     assert score_reference("Pendulum-v1", {"task": "M3", "task_kwargs": {"namespace": "mine"}}) == {
-        "env_or_dataset": "Pendulum-v1",
-        "embedded": False,
-        "namespace": "mine",
+        "env_or_dataset": "mine/pendulum/expert-v0"
     }
+    # a local HalfCheetah expert is scored against itself, not against D4RL's constants
+    assert score_reference("HalfCheetah-v5", {"task": "M3"}) == {"env_or_dataset": "sb3demodice/halfcheetah/expert-v0"}
     assert score_reference("Hopper-v5", {"expert_data": "mujoco/hopper/expert-v0"}) == {
         "env_or_dataset": "mujoco/hopper/expert-v0"
     }
