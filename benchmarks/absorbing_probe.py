@@ -13,7 +13,10 @@ reports the share of the total weight held by
 
 with the mean reward r (Eq. 14) of each group, nu at the absorbing state and the normalized score (10 episodes).
 Variants (``--variant``): ``normalized`` (default: observations normalised by D^I's statistics, as the official
-code) and ``raw`` (``normalize_observations=None``).
+code), ``raw`` (``normalize_observations=None``) and ``discriminator`` (``absorbing_reward="discriminator"``, the
+official code's reward at the absorbing state; the default before commit a7e0eae). The weights are the ones training
+uses, so with the default ``absorbing_reward="exact"`` the transitions into the absorbing state weigh 0 here.
+Results are keyed by env, task, variant, seed and steps; "raw+discriminator" is ``raw`` run before a7e0eae.
 
     python benchmarks/absorbing_probe.py --steps 8000 --variant normalized
 """
@@ -31,12 +34,15 @@ import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_demodice import DemoDICE, zoo
-from sb3_demodice.common.buffers import SOURCE_EXPERT
-from sb3_demodice.common.losses import discriminator_reward
+from sb3_demodice.common.buffers import SOURCE_EXPERT, TransitionBatch
 from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.demodice.demodice import advantage
 
-VARIANTS = {"normalized": {}, "raw": {"normalize_observations": None}}
+VARIANTS = {
+    "normalized": {},
+    "raw": {"normalize_observations": None},
+    "discriminator": {"absorbing_reward": "discriminator"},
+}
 RESULTS = Path(__file__).parent / "results" / "absorbing_probe.json"
 EARLY = 10
 
@@ -52,10 +58,13 @@ def weight_shares(model: DemoDICE) -> dict[str, float]:
     """The figures of the module docstring on the whole union (real rows first, then the appended absorbing rows)."""
     union, buffer = model.union_data, model.union_buffer
     n = len(union)
+    batch = TransitionBatch(buffer.observations, buffer.actions, buffer.next_observations, buffer.terminations, buffer.source)
     with th.no_grad():
-        reward = discriminator_reward(model.policy.discriminator(buffer.observations, buffer.actions))
+        reward, into_absorbing = model._reward(batch, model.policy.discriminator(buffer.observations, buffer.actions))
         nu, next_nu = model.policy.nu(buffer.observations), model.policy.nu(buffer.next_observations)
         adv = advantage(reward, nu, next_nu, buffer.terminations, model.gamma) / (1.0 + model.alpha)
+        if into_absorbing is not None:  # absorbing_reward="exact" with an expert that never terminates: weight 0
+            adv = th.where(into_absorbing, -th.inf, adv)
         weights = th.exp(adv - adv.max()).numpy()
     weights = weights / weights.mean()
     reward, nu = reward.numpy(), nu.numpy()
