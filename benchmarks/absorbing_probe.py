@@ -62,18 +62,20 @@ def weight_shares(model: DemoDICE) -> dict[str, float]:
     with th.no_grad():
         reward, into_absorbing = model._reward(batch, model.policy.discriminator(buffer.observations, buffer.actions))
         nu, next_nu = model.policy.nu(buffer.observations), model.policy.nu(buffer.next_observations)
-        adv = advantage(reward, nu, next_nu, buffer.terminations, model.gamma) / (1.0 + model.alpha)
-        if into_absorbing is not None:  # absorbing_reward="exact" with an expert that never terminates: weight 0
-            adv = th.where(into_absorbing, -th.inf, adv)
+        adv = advantage(reward, nu, next_nu, buffer.terminations, model.gamma, into_absorbing) / (1.0 + model.alpha)
         weights = th.exp(adv - adv.max()).numpy()
     weights = weights / weights.mean()
     reward, nu = reward.numpy(), nu.numpy()
-    non_expert = np.r_[union.source != SOURCE_EXPERT, np.zeros(len(buffer) - n, dtype=bool)]
+
+    def real_rows(mask: np.ndarray) -> np.ndarray:  # (n,) over the real rows -> (len(buffer),), False on absorbing ones
+        return np.r_[mask, np.zeros(len(buffer) - n, dtype=bool)]
+
+    non_expert = real_rows(union.source != SOURCE_EXPERT)
     groups = {
-        "expert": np.r_[union.source == SOURCE_EXPERT, np.zeros(len(buffer) - n, dtype=bool)],
-        "non_expert_early": non_expert & np.r_[steps_in_episode(union.episode_ids) < EARLY, np.zeros(len(buffer) - n, bool)],
-        "pre_terminal": non_expert & np.r_[union.terminations, np.zeros(len(buffer) - n, dtype=bool)],
-        "absorbing": np.r_[np.zeros(n, dtype=bool), np.ones(len(buffer) - n, dtype=bool)],
+        "expert": real_rows(union.source == SOURCE_EXPERT),
+        "non_expert_early": non_expert & real_rows(steps_in_episode(union.episode_ids) < EARLY),
+        "pre_terminal": non_expert & real_rows(union.terminations),
+        "absorbing": ~real_rows(np.ones(n, dtype=bool)),
     }
     figures = {}
     for name, mask in groups.items():

@@ -123,6 +123,12 @@ def concatenate(parts: list[Transitions]) -> Transitions:
     return result
 
 
+def is_absorbing(observations: th.Tensor) -> th.Tensor:
+    """Which rows of network-layout observations (B, D) with the flag column of :func:`add_absorbing_states` are the
+    absorbing state: (B,) bool."""
+    return observations[:, -1] > 0.5
+
+
 def add_absorbing_states(data: Transitions) -> Transitions:
     """DAC-style absorbing states: one flag column, and an absorbing -> absorbing step after every terminal one.
 

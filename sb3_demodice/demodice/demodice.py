@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, TransitionBatch
+from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, TransitionBatch, is_absorbing
 from sb3_demodice.common.losses import (
     DiscriminatorTerms,
     discriminator_accuracy,
@@ -28,12 +28,21 @@ from sb3_demodice.data.loader import DataSource
 from sb3_demodice.demodice.policies import DemoDICEPolicy, MlpPolicy
 
 
-def advantage(reward: th.Tensor, nu: th.Tensor, next_nu: th.Tensor, terminations: th.Tensor, gamma: float) -> th.Tensor:
+def advantage(
+    reward: th.Tensor,
+    nu: th.Tensor,
+    next_nu: th.Tensor,
+    terminations: th.Tensor,
+    gamma: float,
+    into_absorbing: th.Tensor | None = None,
+) -> th.Tensor:
     """A_nu(s, a) = r(s, a) + gamma * nu(s') - nu(s) (Eq. 11), no bootstrap after a terminal state: five (B,) -> (B,).
 
-    With absorbing states nothing terminates and the absorbing state's nu is bootstrapped instead.
+    With absorbing states nothing terminates and the absorbing state's nu is bootstrapped instead. ``into_absorbing``
+    (B,) bool: transitions whose advantage is -inf (weight 0), see :meth:`DemoDICE._reward`.
     """
-    return reward + gamma * (1.0 - terminations) * next_nu - nu
+    adv = reward + gamma * (1.0 - terminations) * next_nu - nu
+    return adv if into_absorbing is None else th.where(into_absorbing, -math.inf, adv)
 
 
 #: Where the absorbing state's reward comes from (see :class:`DemoDICE`).
@@ -183,9 +192,8 @@ class DemoDICE(OfflineAlgorithm):
         super()._prepare_buffers()
         self._absorbing_log_ratio = math.nan
         if self.absorbing and self.absorbing_reward == "exact":
-            flag = -1  # the absorbing flag column of the network layout
             self._absorbing_log_ratio = absorbing_log_ratio(
-                self.expert_buffer.observations[:, flag] > 0.5, self.union_buffer.observations[:, flag] > 0.5
+                is_absorbing(self.expert_buffer.observations), is_absorbing(self.union_buffer.observations)
             )
 
     def _reward(self, union: TransitionBatch, union_logits: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
@@ -197,8 +205,8 @@ class DemoDICE(OfflineAlgorithm):
         if math.isnan(self._absorbing_log_ratio):
             return reward, None
         if self._absorbing_log_ratio == -math.inf:
-            return reward, union.next_observations[:, -1] > 0.5
-        return th.where(union.observations[:, -1] > 0.5, self._absorbing_log_ratio, reward), None
+            return reward, is_absorbing(union.next_observations)
+        return th.where(is_absorbing(union.observations), self._absorbing_log_ratio, reward), None
 
     # ------------------------------------------------------------------ losses on batches
 
@@ -220,7 +228,7 @@ class DemoDICE(OfflineAlgorithm):
     ) -> tuple[th.Tensor, th.Tensor]:
         """Eq. 17 plus the gradient penalty on nu; returns (loss, advantage (B,) with nu's graph).
 
-        ``into_absorbing`` (B,) bool: transitions whose advantage is -inf (weight 0), see :meth:`_reward`.
+        ``into_absorbing`` (B,) bool: see :func:`advantage`.
         """
         b = union.observations.shape[0]
         nu = self.policy.nu
@@ -234,9 +242,7 @@ class DemoDICE(OfflineAlgorithm):
             points = th.cat([points, *interpolations]).requires_grad_(True)
         nu_points = nu(points)
         initial_and_next = nu(th.cat([self.union_buffer.sample_initial(b), union.next_observations]))
-        adv = advantage(reward, nu_points[:b], initial_and_next[b:], union.terminations, self.gamma)
-        if into_absorbing is not None:
-            adv = th.where(into_absorbing, -math.inf, adv)
+        adv = advantage(reward, nu_points[:b], initial_and_next[b:], union.terminations, self.gamma, into_absorbing)
         initial_term, log_mean_exp_term = nu_loss_terms(initial_and_next[:b], adv, self.alpha, self.gamma)
         loss = initial_term + log_mean_exp_term
         self._record("train/nu_loss", loss)
