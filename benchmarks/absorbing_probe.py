@@ -30,7 +30,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
-import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_demodice import DemoDICE, zoo
@@ -96,8 +95,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(1)
-    config = yaml.safe_load(zoo.default_config("demodice").read_text())
-    entry = dict(config.get(args.env, config["default"]))
+    entry = dict(zoo.config_entry("demodice", args.env))
     for key in ("n_timesteps", "policy", "task"):
         entry.pop(key, None)
     entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"

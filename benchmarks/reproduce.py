@@ -28,7 +28,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sb3_demodice import zoo
 from sb3_demodice.data.storage import dataset_exists, dataset_id
@@ -50,15 +49,9 @@ ALGOS = ("demodice", "iswbc", "valuedice", "bcnd", *(f"bc@beta={beta}" for beta 
 STEPS_PER_SECOND = {"demodice": 94.0, "iswbc": 171.0, "valuedice": 126.0, "bcnd": 280.0, "bc": 489.0}
 
 
-def config_entry(algo: str, env: str) -> dict:
-    """The zoo_configs entry of ``algo`` (registered name) for ``env``, or its ``default``."""
-    config = yaml.safe_load(zoo.default_config(algo).read_text())
-    return config.get(env, config["default"])
-
-
 def eval_freq_of(algo: str, env: str, eval_freq: int) -> int:
     """BCND: K * L (one evaluation right after each outer iteration); the others: ``eval_freq``."""
-    entry = config_entry(algo, env)
+    entry = zoo.config_entry(algo, env)
     if algo == "bcnd" and entry.get("policy_steps"):
         return int(entry["n_policies"]) * int(entry["policy_steps"])
     return eval_freq
@@ -110,7 +103,7 @@ def dry_run(sweep: Sweep, workers: int) -> None:
     total = 0.0
     by_algo: dict[str, tuple[int, float]] = {}
     for spec in todo:
-        steps = config_entry(spec.base_algo, spec.env)["n_timesteps"]
+        steps = zoo.config_entry(spec.base_algo, spec.env)["n_timesteps"]
         hours = steps / rates[spec.base_algo] / 3600
         count, time_ = by_algo.get(spec.algo, (0, 0.0))
         by_algo[spec.algo] = (count + 1, time_ + hours)

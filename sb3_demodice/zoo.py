@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from sb3_demodice.common.extras import require
@@ -79,6 +80,12 @@ def default_config(algo: str) -> Path:
         if (folder / f"{algo}.yml").is_file():
             return folder / f"{algo}.yml"
     raise DataError(f"No zoo_configs/{algo}.yml found in {[str(d) for d in CONFIG_DIRS]}: pass -conf <file>.")
+
+
+def config_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """The entry of ``env_id`` in ``zoo_configs/<algo>.yml`` (``algo`` a registered name), or its ``default``."""
+    config = yaml.safe_load(default_config(algo).read_text())
+    return config.get(env_id, config["default"])
 
 
 def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Any]:
