@@ -53,18 +53,30 @@ def steps_in_episode(episode_ids: np.ndarray) -> np.ndarray:
     return np.arange(len(episode_ids)) - np.repeat(starts, lengths)
 
 
+def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. 20's weights as training computes them, on the union buffer's rows (all, or the (K,) indices ``rows``).
+
+    Returns (reward r (K,), nu(s) (K,), w (K,) normalised to mean 1 over these rows).
+    """
+    buffer = model.union_buffer
+    rows = th.arange(len(buffer)) if rows is None else rows
+    batch = TransitionBatch(
+        buffer.observations[rows], buffer.actions[rows], buffer.next_observations[rows], buffer.terminations[rows],
+        buffer.source[rows],
+    )  # fmt: skip
+    with th.no_grad():
+        reward, into_absorbing = model._reward(batch, model.policy.discriminator(batch.observations, batch.actions))
+        nu, next_nu = model.policy.nu(batch.observations), model.policy.nu(batch.next_observations)
+        adv = advantage(reward, nu, next_nu, batch.terminations, model.gamma, into_absorbing) / (1.0 + model.alpha)
+        weights = th.exp(adv - adv.max()).numpy()
+    return reward.numpy(), nu.numpy(), weights / weights.mean()
+
+
 def weight_shares(model: DemoDICE) -> dict[str, float]:
     """The figures of the module docstring on the whole union (real rows first, then the appended absorbing rows)."""
     union, buffer = model.union_data, model.union_buffer
     n = len(union)
-    batch = TransitionBatch(buffer.observations, buffer.actions, buffer.next_observations, buffer.terminations, buffer.source)
-    with th.no_grad():
-        reward, into_absorbing = model._reward(batch, model.policy.discriminator(buffer.observations, buffer.actions))
-        nu, next_nu = model.policy.nu(buffer.observations), model.policy.nu(buffer.next_observations)
-        adv = advantage(reward, nu, next_nu, buffer.terminations, model.gamma, into_absorbing) / (1.0 + model.alpha)
-        weights = th.exp(adv - adv.max()).numpy()
-    weights = weights / weights.mean()
-    reward, nu = reward.numpy(), nu.numpy()
+    reward, nu, weights = union_weights(model)
 
     def real_rows(mask: np.ndarray) -> np.ndarray:  # (n,) over the real rows -> (len(buffer),), False on absorbing ones
         return np.r_[mask, np.zeros(len(buffer) - n, dtype=bool)]

@@ -1,0 +1,112 @@
+"""Why DemoDICE stays below 80 on HalfCheetah-v5 and InvertedPendulum-v5 M3: what Eq. 20's weights feed the actor.
+
+Trains DemoDICE with the env's zoo_configs entry (the grid's settings, ``--set key=value`` to change one) and,
+every ``--every`` updates, reports on the union D^U (a fixed random subset of at most 200k rows for the global
+figures):
+
+- ``score``: the normalized score of ``--episodes`` episodes, against the task's local references (as the grid);
+- ``non_expert_share_t{t}``: the share of the weight held by non-expert rows among the rows at step t of their
+  episode (t = 0, 1, 2, 5, 20, 100), with ``non_expert_rows_t{t}`` their share of the rows: at the first steps
+  expert and random episodes share their states, and only the weights can tell their actions apart;
+- ``log_std``: the actor's log-std (the default policy's is one state-independent vector);
+- ``ess``: the effective sample size of the weights, (sum w)^2 / sum w^2, as a fraction of the rows;
+- ``non_expert_mean_grad_share``: the share of sum_i w_i |d(-log pi(a_i|s_i)) / d mean| held by non-expert rows,
+  i.e. how much of the pull on the actor's mean comes from them (the pull of a row grows as |a - mean| / std^2).
+
+Results are keyed by env, task, seed, steps and the ``--set`` overrides.
+
+    python benchmarks/weights_probe.py --env HalfCheetah-v5 --steps 100000 --every 10000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import yaml
+from absorbing_probe import steps_in_episode, union_weights
+from stable_baselines3.common.distributions import TanhBijector
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_demodice import DemoDICE, zoo
+from sb3_demodice.common.buffers import SOURCE_EXPERT
+from sb3_demodice.data.tasks import make_task, normalized_score
+
+RESULTS = Path(__file__).parent / "results" / "weights_probe.json"
+STEPS_IN_EPISODE = (0, 1, 2, 5, 20, 100)
+MAX_ROWS = 200_000
+
+
+def mean_pull(model: DemoDICE, rows: th.Tensor, weights: np.ndarray) -> np.ndarray:
+    """w_i * sum_j |d(-log pi(a_i|s_i)) / d mean_j| of the pre-tanh Gaussian on union rows (K,) -> (K,)."""
+    buffer = model.union_buffer
+    with th.no_grad():
+        mean, log_std = model.policy.actor.dist_params(buffer.observations[rows])
+        pre_tanh = TanhBijector.atanh(buffer.actions[rows].clamp(-1 + 1e-6, 1 - 1e-6))
+        pull = ((pre_tanh - mean).abs() * th.exp(-2 * log_std)).sum(dim=1).numpy()
+    return weights * pull
+
+
+def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, float | list[float]]:
+    """The module docstring's figures, without the score; ``sample`` (K,) rows of the union, ``steps`` (N,)."""
+    expert = model.union_data.source == SOURCE_EXPERT
+    out: dict[str, float | list[float]] = {}
+    for t in STEPS_IN_EPISODE:
+        rows = np.flatnonzero(steps == t)
+        if len(rows):
+            weights = union_weights(model, th.as_tensor(rows))[2]
+            out[f"non_expert_share_t{t}"] = float(weights[~expert[rows]].sum() / weights.sum())
+            out[f"non_expert_rows_t{t}"] = float((~expert[rows]).mean())
+    weights = union_weights(model, sample)[2]
+    real = sample.numpy() < len(expert)  # appended absorbing rows count as non-expert
+    sample_expert = np.zeros(len(sample), dtype=bool)
+    sample_expert[real] = expert[sample.numpy()[real]]
+    pull = mean_pull(model, sample, weights)
+    out["ess"] = float(weights.sum() ** 2 / np.square(weights).sum() / len(weights))
+    out["non_expert_mean_grad_share"] = float(pull[~sample_expert].sum() / pull.sum())
+    with th.no_grad():
+        out["log_std"] = model.policy.actor.dist_params(model.union_buffer.observations[:1])[1][0].tolist()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--task", default="M3")
+    parser.add_argument("--steps", type=int, default=30000)
+    parser.add_argument("--every", type=int, default=5000)
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override a zoo_configs value (YAML)")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    entry = dict(zoo.config_entry("demodice", args.env))
+    for key in ("n_timesteps", "policy", "task"):
+        entry.pop(key, None)
+    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
+    expert, imperfect = make_task(args.task, args.env, seed=args.seed)
+    model = DemoDICE("MlpPolicy", args.env, expert, imperfect, seed=args.seed, **{**entry, **overrides})
+    reference = zoo.score_reference(args.env, {"task": args.task})
+    rows = []
+    for _ in range(args.steps // args.every):
+        model.learn(args.every, reset_num_timesteps=False)
+        if not rows:  # the buffers exist once learn() has run
+            steps = steps_in_episode(model.union_data.episode_ids)
+            sample = th.randperm(len(model.union_buffer), generator=th.Generator().manual_seed(0))[:MAX_ROWS]
+        returns, _ = evaluate_policy(model, gym.make(args.env), n_eval_episodes=args.episodes)
+        score = float(np.mean(normalized_score(returns=returns, **reference)))
+        rows.append({"step": model.num_timesteps, "score": score, **figures(model, sample, steps)})
+        print(json.dumps({k: np.round(v, 3).tolist() for k, v in rows[-1].items()}), flush=True)
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    suffix = "".join(f"-{item}" for item in args.set)
+    results[f"{args.env}-{args.task}-seed{args.seed}-steps{args.steps}{suffix}"] = rows
+    RESULTS.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
