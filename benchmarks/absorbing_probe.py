@@ -53,6 +53,15 @@ def steps_in_episode(episode_ids: np.ndarray) -> np.ndarray:
     return np.arange(len(episode_ids)) - np.repeat(starts, lengths)
 
 
+def grid_kwargs(env_id: str) -> dict:
+    """DemoDICE's constructor arguments in the env's zoo_configs entry, the grid's settings (no data, budget, policy)."""
+    entry = dict(zoo.config_entry("demodice", env_id))
+    for key in ("n_timesteps", "policy", "task"):
+        entry.pop(key, None)
+    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    return entry
+
+
 def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq. 20's weights as training computes them, on the union buffer's rows (all, or the (K,) indices ``rows``).
 
@@ -107,10 +116,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(1)
-    entry = dict(zoo.config_entry("demodice", args.env))
-    for key in ("n_timesteps", "policy", "task"):
-        entry.pop(key, None)
-    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    entry = grid_kwargs(args.env)
     expert, imperfect = make_task(args.task, args.env, seed=args.seed)
     model = DemoDICE("MlpPolicy", args.env, expert, imperfect, seed=args.seed, **entry, **VARIANTS[args.variant])
     rows = []

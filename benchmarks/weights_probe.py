@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 import yaml
-from absorbing_probe import steps_in_episode, union_weights
+from absorbing_probe import grid_kwargs, steps_in_episode, union_weights
 from stable_baselines3.common.distributions import TanhBijector
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -84,10 +84,7 @@ def main() -> None:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override a zoo_configs value (YAML)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    entry = dict(zoo.config_entry("demodice", args.env))
-    for key in ("n_timesteps", "policy", "task"):
-        entry.pop(key, None)
-    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    entry = grid_kwargs(args.env)
     overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     expert, imperfect = make_task(args.task, args.env, seed=args.seed)
     model = DemoDICE("MlpPolicy", args.env, expert, imperfect, seed=args.seed, **{**entry, **overrides})
