@@ -91,7 +91,7 @@ def measured_rates(results_dir: Path) -> dict[str, float]:
     for path in results_dir.glob("*.json"):
         result = json.loads(path.read_text())
         if "seconds" in result and "n_timesteps" in result:
-            base = result["spec"]["algo"].split("@")[0]
+            base = result["algo"]  # the registered name, without the entry's @overrides
             steps[base] = steps.get(base, 0.0) + result["n_timesteps"]
             seconds[base] = seconds.get(base, 0.0) + result["seconds"]
     return {base: steps[base] / seconds[base] for base in steps if seconds[base] > 0}

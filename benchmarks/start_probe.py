@@ -52,8 +52,8 @@ def main() -> None:
         if not saved.exists():
             print(f"{result['name']}: skipped, its model {saved} is not on this machine")
             continue
-        model = zoo.algorithm_class(result["spec"]["algo"].split("@")[0]).load(saved, device="cpu")
-        spec = {"task": result["task"], **result["config"]}
+        model = zoo.algorithm_class(result["algo"]).load(saved, device="cpu")
+        spec = result["config"]  # its task: is the result's task
         expert = zoo.resolve_data(result["env"], result["seed"], spec)["expert_data"]
         first_episode = expert.actions[expert.episode_ids == expert.episode_ids[0]]
         env = gym.make(result["env"])
