@@ -179,13 +179,38 @@ class TrainedExpert:
     seconds: float
 
 
-def load_model(path: str | Path, algo: str, env_id: str) -> BaseAlgorithm:
-    """Load an SB3 model saved by ``algo``; ``DataError`` when the file is missing."""
+def load_model(path: str | Path, algo: str, env_id: str, **changes: Any) -> BaseAlgorithm:
+    """Load an SB3 model saved by ``algo``; ``DataError`` when the file is missing.
+
+    :param changes: attributes to change on loading, e.g. ``buffer_size`` (SB3's ``load`` keyword arguments)
+    """
     import gymnasium as gym
 
     if not Path(path).exists():
         raise DataError(f"No expert model at '{path}': pass the .zip written by SB3's model.save().")
-    return ALGORITHMS[algo].load(path, env=gym.make(env_id), device="cpu")
+    return ALGORITHMS[algo].load(path, env=gym.make(env_id), device="cpu", **changes)
+
+
+def refill_replay_buffer(model: BaseAlgorithm, recording: list[RecordedEpisode]) -> None:
+    """Put a recorded training run back into ``model``'s (empty) replay buffer, in collection order.
+
+    The recording holds every transition the run collected, so for a run whose buffer never wrapped this is the
+    buffer as training left it. Actions go in the policy's [-1, 1] units, as SB3 stores them; an episode's last
+    step is a termination or a timeout (SB3 masks out a timeout's ``done``, so an episode still running when
+    training stopped is bootstrapped, as it would have been).
+    """
+    for episode in recording:
+        last = len(episode.actions) - 1
+        for t, action in enumerate(episode.actions):
+            done = t == last
+            model.replay_buffer.add(
+                episode.observations[t][None],
+                episode.observations[t + 1][None],
+                model.policy.scale_action(action[None]),
+                np.array([episode.rewards[t]], np.float32),
+                np.array([done]),
+                [{"TimeLimit.truncated": done and not episode.terminated}],
+            )
 
 
 def _snapshots(work_dir: Path) -> list[Path]:
@@ -204,7 +229,10 @@ def train_expert(
 ) -> TrainedExpert:
     """Train ``algo`` on ``env_id``, resuming from ``work_dir``'s checkpoint; reuse ``work_dir/expert.zip`` if present.
 
-    Writes ``expert.zip``, ``recording.npz`` (every transition collected) and ``snapshots/``.
+    An ``expert.zip`` trained for fewer than ``total_timesteps`` steps trains on from where it stopped (its replay
+    buffer refilled from ``recording.npz``), so a longer budget continues the run instead of starting over; the
+    shorter run's final policy stays in ``snapshots/``. Writes ``expert.zip``, ``recording.npz`` (every transition
+    collected) and ``snapshots/``.
     """
     import time
 
@@ -212,20 +240,27 @@ def train_expert(
 
     th.set_num_threads(1)
     work_dir.mkdir(parents=True, exist_ok=True)
-    if (work_dir / "expert.zip").exists():
-        model = load_model(work_dir / "expert.zip", algo, env_id)
-        print(f"Reusing the expert {work_dir / 'expert.zip'}, trained for {model.num_timesteps} steps (delete it to retrain)")
-        if model.num_timesteps < total_timesteps:
-            print(f"WARNING: {total_timesteps} steps were asked for; pass another --work-dir to train a new expert.")
-        recording = TransitionRecorder.load(work_dir / "recording.npz") if (work_dir / "recording.npz").exists() else None
-        return TrainedExpert(model, recording, _snapshots(work_dir), 0.0)
     start = time.perf_counter()
-    if (work_dir / "checkpoint.json").exists():
+    if (work_dir / "checkpoint.json").exists():  # an interrupted run, first or continued
         model = load_model(work_dir / "checkpoint.zip", algo, env_id)
         if (work_dir / "checkpoint_replay_buffer.pkl").exists():
             model.load_replay_buffer(work_dir / "checkpoint_replay_buffer.pkl")
         recorder = TransitionRecorder(TransitionRecorder.load(work_dir / "checkpoint_recording.npz"))
         print(f"Resuming {algo.upper()} on {env_id} from step {model.num_timesteps} ({work_dir})")
+    elif (work_dir / "expert.zip").exists():
+        recording = TransitionRecorder.load(work_dir / "recording.npz") if (work_dir / "recording.npz").exists() else None
+        model = load_model(work_dir / "expert.zip", algo, env_id)
+        if model.num_timesteps >= total_timesteps or recording is None:
+            trained_for = f"trained for {model.num_timesteps} steps"
+            print(f"Reusing the expert {work_dir / 'expert.zip'}, {trained_for} (delete it to retrain)")
+            if model.num_timesteps < total_timesteps:
+                print(f"WARNING: {total_timesteps} steps were asked for, but without recording.npz the run cannot go on.")
+            return TrainedExpert(model, recording, _snapshots(work_dir), 0.0)
+        print(f"Training the expert in {work_dir} on from step {model.num_timesteps} to {total_timesteps}")
+        if hasattr(model, "replay_buffer"):  # the finished run kept no buffer: rebuild it from the recording
+            model = load_model(work_dir / "expert.zip", algo, env_id, buffer_size=max(total_timesteps, 1))
+            refill_replay_buffer(model, recording)
+        recorder = TransitionRecorder(recording)
     else:
         kwargs = dict(hyperparams)
         if algo == "sac":  # a buffer no larger than the run: the full replay is kept and checkpoints stay small
