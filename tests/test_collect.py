@@ -113,14 +113,14 @@ def test_longer_budget_trains_the_finished_expert_on(tmp_path: Path) -> None:
     """A finished expert asked for more steps goes on from its own weights, with its replay refilled from the recording."""
     first = train_expert("Pendulum-v1", "sac", 300, tmp_path, 0, {"learning_starts": 100}, 1000, progress_bar=False)
     recorded = TransitionRecorder.load(tmp_path / "recording.npz")
-    trained = train_expert("Pendulum-v1", "sac", 500, tmp_path, 0, {"learning_starts": 100}, 1000, progress_bar=False)
+    trained = train_expert("Pendulum-v1", "sac", 500, tmp_path, 0, {"learning_starts": 100}, 250, progress_bar=False)
     assert trained.model.num_timesteps == 500 and trained.seconds > 0
     assert trained.model.replay_buffer.buffer_size == 500 and trained.model.replay_buffer.full
     buffer_obs = trained.model.replay_buffer.observations[:, 0]
     np.testing.assert_array_equal(buffer_obs[:300], np.concatenate([ep.observations[:-1] for ep in recorded]))
     assert sum(len(ep.actions) for ep in trained.recording) == 500
     np.testing.assert_array_equal(trained.recording[0].actions, recorded[0].actions)  # the first 300 steps are kept
-    assert [p.name for p in trained.snapshots] == ["step_300.zip", "step_500.zip"]
+    assert [p.name for p in trained.snapshots] == ["step_300.zip", "step_500.zip"]  # no extra snapshot at step 301
     assert first.model.num_timesteps == 300
     assert train_expert("Pendulum-v1", "sac", 400, tmp_path, 0, {}, 1000, progress_bar=False).seconds == 0.0  # reused
 

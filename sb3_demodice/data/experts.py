@@ -145,6 +145,9 @@ class CheckpointCallback(BaseCallback):
         self.work_dir, self.save_freq, self.recorder = work_dir, save_freq, recorder
         self._last_save = 0
 
+    def _on_training_start(self) -> None:
+        self._last_save = self.num_timesteps  # a resumed or continued run saves save_freq steps after its start
+
     def _on_step(self) -> bool:
         if self.num_timesteps - self._last_save >= self.save_freq:
             self._last_save = self.num_timesteps
