@@ -53,9 +53,9 @@ def steps_in_episode(episode_ids: np.ndarray) -> np.ndarray:
     return np.arange(len(episode_ids)) - np.repeat(starts, lengths)
 
 
-def grid_kwargs(env_id: str) -> dict:
-    """DemoDICE's constructor arguments in the env's zoo_configs entry, the grid's settings (no data, budget, policy)."""
-    entry = dict(zoo.config_entry("demodice", env_id))
+def grid_kwargs(env_id: str, algo: str = "demodice") -> dict:
+    """``algo``'s constructor arguments in the env's zoo_configs entry, the grid's settings (no data, budget, policy)."""
+    entry = dict(zoo.config_entry(algo, env_id))
     for key in ("n_timesteps", "policy", "task"):
         entry.pop(key, None)
     entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
