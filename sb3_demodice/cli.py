@@ -23,7 +23,12 @@ def add_collect(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("env_id", help="gymnasium env id with a Box action space, e.g. Pendulum-v1, Reacher-v5")
     parser.add_argument("--expert", choices=["sac", "ppo", "scripted"], help="expert kind (default: per-env)")
     parser.add_argument("--expert-model", help="an SB3 .zip to use as the expert instead of training one")
-    parser.add_argument("--total-timesteps", "-n", type=int, help="the expert's training budget (default: per-env)")
+    parser.add_argument(
+        "--total-timesteps",
+        "-n",
+        type=int,
+        help="the expert's training budget (default: per-env); a finished expert in --work-dir trains on up to it",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-expert", type=int, help="expert episodes (default 410 = 10 + 400)")
     parser.add_argument("--n-random", type=int, help="random episodes (default 1600)")
