@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from start_probe import saved_runs
 
 from sb3_demodice import zoo
 from sb3_demodice.data.experts import ALGORITHMS
@@ -54,16 +55,12 @@ def main() -> None:
     args = parser.parse_args()
     expert = ALGORITHMS[args.expert_algo].load(args.expert_model, device="cpu")
     probe = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for path in args.results:
-        result = json.loads(path.read_text())
-        saved = Path(result["run_dir"]) / f"{result['env']}.zip"
-        if not saved.exists():
-            print(f"{result['name']}: skipped, its model {saved} is not on this machine")
-            continue
+    for result, saved in saved_runs(args.results):
         states = zoo.resolve_data(result["env"], result["seed"], result["config"])["expert_data"].observations
         states = states[:: args.every].astype(np.float32)
         steps = 0.1 * np.maximum(states.std(axis=0), 1e-6)
         expert_gains = mean_jacobian(deterministic(expert), states, steps)
+        print(f"expert at {result['name']}'s D^E states: gains {np.round(expert_gains.astype(float), 2).tolist()}")
         model = zoo.algorithm_class(result["algo"]).load(saved, device="cpu")
         gains = mean_jacobian(deterministic(model), states, steps)
         error = float(np.linalg.norm(gains - expert_gains) / np.linalg.norm(expert_gains))
@@ -76,7 +73,6 @@ def main() -> None:
             "expert_gains": expert_gains.tolist(),
             "relative_error": error,
         }
-    print(f"expert {args.expert_model}: gains {np.round(expert_gains.astype(float), 2).tolist()}")
     RESULTS.write_text(json.dumps(probe, indent=1))
 
 

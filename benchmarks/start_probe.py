@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
@@ -23,6 +24,17 @@ from sb3_demodice import zoo
 from sb3_demodice.data.tasks import normalized_score
 
 RESULTS = Path(__file__).parent / "results" / "start_probe.json"
+
+
+def saved_runs(paths: list[Path]) -> Iterator[tuple[dict, Path]]:
+    """(result, final model path) of each grid result JSON whose saved model (in its ``run_dir``) is on this machine."""
+    for path in paths:
+        result = json.loads(path.read_text())
+        saved = Path(result["run_dir"]) / f"{result['env']}.zip"
+        if saved.exists():
+            yield result, saved
+        else:
+            print(f"{result['name']}: skipped, its model {saved} is not on this machine")
 
 
 def kicked_returns(model: object, env: gym.Env, kick: np.ndarray, episodes: int, seed: int) -> list[float]:
@@ -46,12 +58,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     args = parser.parse_args()
     probe = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for path in args.results:
-        result = json.loads(path.read_text())
-        saved = Path(result["run_dir"]) / f"{result['env']}.zip"
-        if not saved.exists():
-            print(f"{result['name']}: skipped, its model {saved} is not on this machine")
-            continue
+    for result, saved in saved_runs(args.results):
         model = zoo.algorithm_class(result["algo"]).load(saved, device="cpu")
         spec = result["config"]  # its task: is the result's task
         expert = zoo.resolve_data(result["env"], result["seed"], spec)["expert_data"]

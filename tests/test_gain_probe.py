@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from collections.abc import Callable
+from types import ModuleType
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 
-
-def load_gain_probe():
-    spec = importlib.util.spec_from_file_location("gain_probe", ROOT / "benchmarks" / "gain_probe.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_mean_jacobian_recovers_a_linear_policy_and_averages_a_nonlinear_one() -> None:
-    probe = load_gain_probe()
+def test_mean_jacobian_recovers_a_linear_policy_and_averages_a_nonlinear_one(
+    load_benchmark: Callable[[str], ModuleType],
+) -> None:
+    probe = load_benchmark("gain_probe")
     rng = np.random.default_rng(0)
     states = rng.normal(size=(64, 3))
     gains = np.array([[1.0, -2.0, 0.5], [0.0, 3.0, -1.0]])  # (A=2, O=3)

@@ -1,21 +1,15 @@
-"""benchmarks/start_probe.py's rollout: the kick's actions are played first, then the model's, from a seeded reset."""
+"""benchmarks/start_probe.py: the kick's actions are played first, then the model's, from a seeded reset; only runs
+whose model is on the machine are probed."""
 
 from __future__ import annotations
 
-import importlib.util
+import json
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_start_probe():
-    spec = importlib.util.spec_from_file_location("start_probe", ROOT / "benchmarks" / "start_probe.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 class ConstantModel:
@@ -35,8 +29,8 @@ def recorded_return(actions: np.ndarray, seed: int) -> float:
     return float(sum(env.step(action)[1] for action in actions))
 
 
-def test_kicked_returns_plays_the_kick_then_the_model() -> None:
-    start_probe = load_start_probe()
+def test_kicked_returns_plays_the_kick_then_the_model(load_benchmark: Callable[[str], ModuleType]) -> None:
+    start_probe = load_benchmark("start_probe")
     rng = np.random.default_rng(0)
     kick = rng.uniform(-2.0, 2.0, size=(50, 1)).astype(np.float32)
     model = ConstantModel(np.array([0.5], dtype=np.float32))
@@ -45,3 +39,17 @@ def test_kicked_returns_plays_the_kick_then_the_model() -> None:
     expected = recorded_return(np.concatenate([kick, np.full((150, 1), 0.5, dtype=np.float32)]), seed=7)
     assert returns[0] == expected
     assert returns[1] != returns[0]  # the second episode starts from seed 8, another initial state
+
+
+def test_saved_runs_skips_runs_whose_model_is_gone(load_benchmark: Callable[[str], ModuleType], tmp_path: Path) -> None:
+    start_probe = load_benchmark("start_probe")
+    paths = []
+    for name in ("kept", "gone"):
+        run_dir = tmp_path / name
+        run_dir.mkdir()
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"name": name, "env": "Pendulum-v1", "run_dir": str(run_dir)}))
+        paths.append(path)
+    (tmp_path / "kept" / "Pendulum-v1.zip").write_bytes(b"")
+    runs = list(start_probe.saved_runs(paths))
+    assert [(result["name"], saved) for result, saved in runs] == [("kept", tmp_path / "kept" / "Pendulum-v1.zip")]
