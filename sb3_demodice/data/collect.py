@@ -41,7 +41,7 @@ _SEED_OFFSETS = {"random": 100_000, "expert": 200_000, "medium": 300_000, "snaps
 @dataclass(frozen=True)
 class EnvDefaults:
     """Per-env defaults of ``collect``, chosen so each env of the local suite regenerates on a 2-core CPU: under 15
-    minutes for the three small envs, about an hour of one core for HalfCheetah-v5 (its SAC expert).
+    minutes for the three small envs, about 2.2 hours of one core for HalfCheetah-v5 (its SAC expert).
 
     :param expert: the default expert: ``"sac"``, ``"ppo"`` or ``"scripted"``
     :param training: per algorithm, (training budget in env steps, keyword arguments of the SB3 algorithm);
@@ -69,9 +69,10 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
     # SAC ([64, 64], 10k steps) stalled at a return of ~100 here; PPO reaches 1000 by ~30k steps
     "InvertedPendulum-v5": EnvDefaults("ppo", {"ppo": (40_000, {})}),
     "Reacher-v5": EnvDefaults("sac", {"sac": (20_000, _SMALL_SAC)}),
-    # SB3's SAC ([256, 256]), seed 0, reached a return of only 802.5 in 80k steps here (57 min of one core; the env's
-    # reward_threshold is 4800, D4RL's expert 12135): a modest, consistent demonstrator; pass -n for a stronger one
-    "HalfCheetah-v5": EnvDefaults("sac", {"sac": (80_000, {})}),
+    # SB3's SAC ([256, 256]), seed 0, returns 802.5 after 80k steps and 1462.5 after 200k here (~2.2 h of one core at
+    # ~25 steps/s; the env's reward_threshold is 4800, D4RL's expert 12135): a modest demonstrator. On the 80k one,
+    # BC on a single expert episode already scored 72, so the env did not test the paper's claim; pass -n for more
+    "HalfCheetah-v5": EnvDefaults("sac", {"sac": (200_000, {})}),
 }
 
 
