@@ -55,7 +55,7 @@ def main() -> None:
     args = parser.parse_args()
     expert = ALGORITHMS[args.expert_algo].load(args.expert_model, device="cpu")
     probe = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for result, saved in saved_runs(args.results):
+    for result, saved, key in saved_runs(args.results):
         states = zoo.resolve_data(result["env"], result["seed"], result["config"])["expert_data"].observations
         states = states[:: args.every].astype(np.float32)
         steps = 0.1 * np.maximum(states.std(axis=0), 1e-6)
@@ -67,7 +67,7 @@ def main() -> None:
         score = result["final_normalized_score"]
         shown = np.round(gains.astype(float), 2).tolist()
         print(f"{result['name']:45s} score {score:6.1f}  gains {shown}  error {error:5.2f}", flush=True)
-        probe[result["name"]] = {
+        probe[key] = {
             "score": score,
             "gains": gains.tolist(),
             "expert_gains": expert_gains.tolist(),

@@ -26,13 +26,16 @@ from sb3_demodice.data.tasks import normalized_score
 RESULTS = Path(__file__).parent / "results" / "start_probe.json"
 
 
-def saved_runs(paths: list[Path]) -> Iterator[tuple[dict, Path]]:
-    """(result, final model path) of each grid result JSON whose saved model (in its ``run_dir``) is on this machine."""
+def saved_runs(paths: list[Path]) -> Iterator[tuple[dict, Path, str]]:
+    """(result, final model path, key) of each grid result JSON whose saved model (in its ``run_dir``) is here.
+
+    The key, ``<results folder>/<run name>``, tells apart runs of the same name on other data (e.g. reproduce-hc80k/).
+    """
     for path in paths:
         result = json.loads(path.read_text())
         saved = Path(result["run_dir"]) / f"{result['env']}.zip"
         if saved.exists():
-            yield result, saved
+            yield result, saved, f"{path.resolve().parent.name}/{result['name']}"
         else:
             print(f"{result['name']}: skipped, its model {saved} is not on this machine")
 
@@ -58,7 +61,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     args = parser.parse_args()
     probe = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for result, saved in saved_runs(args.results):
+    for result, saved, key in saved_runs(args.results):
         model = zoo.algorithm_class(result["algo"]).load(saved, device="cpu")
         spec = result["config"]  # its task: is the result's task
         expert = zoo.resolve_data(result["env"], result["seed"], spec)["expert_data"]
@@ -70,7 +73,7 @@ def main() -> None:
             scores = normalized_score(returns=np.asarray(returns), **zoo.score_reference(result["env"], spec))
             rows[f"kick{k}"] = {"returns": returns, "score": float(np.mean(scores))}
             print(f"{result['name']}: first {k:3d} actions from D^E -> score {rows[f'kick{k}']['score']:6.1f}", flush=True)
-        probe[result["name"]] = rows
+        probe[key] = rows
         RESULTS.write_text(json.dumps(probe, indent=1))
 
 

@@ -52,4 +52,5 @@ def test_saved_runs_skips_runs_whose_model_is_gone(load_benchmark: Callable[[str
         paths.append(path)
     (tmp_path / "kept" / "Pendulum-v1.zip").write_bytes(b"")
     runs = list(start_probe.saved_runs(paths))
-    assert [(result["name"], saved) for result, saved in runs] == [("kept", tmp_path / "kept" / "Pendulum-v1.zip")]
+    kept = tmp_path / "kept" / "Pendulum-v1.zip"
+    assert [(result["name"], saved, key) for result, saved, key in runs] == [("kept", kept, f"{tmp_path.name}/kept")]
