@@ -62,10 +62,11 @@ def grid_kwargs(env_id: str, algo: str = "demodice") -> dict:
     return entry
 
 
-def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Eq. 20's weights as training computes them, on the union buffer's rows (all, or the (K,) indices ``rows``).
 
-    Returns (reward r (K,), nu(s) (K,), w (K,) normalised to mean 1 over these rows).
+    Returns (reward r (K,), nu(s) (K,), w (K,) normalised to mean 1 over these rows, the advantage
+    r + gamma nu(s') - nu(s) (K,) that w exponentiates, -inf for a transition into the absorbing state).
     """
     buffer = model.union_buffer
     rows = th.arange(len(buffer)) if rows is None else rows
@@ -76,16 +77,17 @@ def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.nd
     with th.no_grad():
         reward, into_absorbing = model._reward(batch, model.policy.discriminator(batch.observations, batch.actions))
         nu, next_nu = model.policy.nu(batch.observations), model.policy.nu(batch.next_observations)
-        adv = advantage(reward, nu, next_nu, batch.terminations, model.gamma, into_absorbing) / (1.0 + model.alpha)
-        weights = th.exp(adv - adv.max()).numpy()
-    return reward.numpy(), nu.numpy(), weights / weights.mean()
+        adv = advantage(reward, nu, next_nu, batch.terminations, model.gamma, into_absorbing)
+        scaled = adv / (1.0 + model.alpha)
+        weights = th.exp(scaled - scaled.max()).numpy()
+    return reward.numpy(), nu.numpy(), weights / weights.mean(), adv.numpy()
 
 
 def weight_shares(model: DemoDICE) -> dict[str, float]:
     """The figures of the module docstring on the whole union (real rows first, then the appended absorbing rows)."""
     union, buffer = model.union_data, model.union_buffer
     n = len(union)
-    reward, nu, weights = union_weights(model)
+    reward, nu, weights, _ = union_weights(model)
 
     def real_rows(mask: np.ndarray) -> np.ndarray:  # (n,) over the real rows -> (len(buffer),), False on absorbing ones
         return np.r_[mask, np.zeros(len(buffer) - n, dtype=bool)]

@@ -8,10 +8,10 @@ figures):
 - ``non_expert_share_t{t}``: the share of the weight held by non-expert rows among the rows at step t of their
   episode (t = 0, 1, 2, 5, 20, 100), with ``non_expert_rows_t{t}`` their share of the rows: at the first steps
   expert and random episodes share their states, and only the weights can tell their actions apart;
-- ``reward_gap_t{t}`` and ``nu_gap_t{t}``: at step t, the expert rows' mean advantage minus the non-expert rows'
-  (in log-weight terms, times 1 + alpha), split into its reward part r(s, a) and its gamma nu(s') - nu(s) part,
-  over the rows with a nonzero weight (a transition into the absorbing state has none, nor has a row whose float32
-  weight underflows); the weights separate the two groups only as far as the sum is large;
+- ``reward_gap_t{t}`` and ``nu_gap_t{t}``: at step t, the expert rows' mean advantage minus the non-expert rows',
+  split into its reward part r(s, a) and its gamma nu(s') - nu(s) part, over the rows with a finite advantage (a
+  transition into the absorbing state has none, and no weight); the weights separate the two groups only as far
+  as the sum is large;
 - ``log_std``: the actor's log-std (the default policy's is one state-independent vector);
 - ``ess``: the effective sample size of the weights, (sum w)^2 / sum w^2, as a fraction of the rows;
 - ``non_expert_mean_grad_share``: the share of sum_i w_i |d(-log pi(a_i|s_i)) / d mean| held by non-expert rows,
@@ -62,16 +62,14 @@ def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, 
     for t in STEPS_IN_EPISODE:
         rows = np.flatnonzero(steps == t)
         if len(rows):
-            reward, _, weights = union_weights(model, th.as_tensor(rows))
+            reward, _, weights, adv = union_weights(model, th.as_tensor(rows))
             is_expert = expert[rows]
             out[f"non_expert_share_t{t}"] = float(weights[~is_expert].sum() / weights.sum())
             out[f"non_expert_rows_t{t}"] = float((~is_expert).mean())
-            live = weights > 0  # w = 0: a transition into the absorbing state, or an underflow
+            live = np.isfinite(adv)  # -inf: a transition into the absorbing state, which has no weight
             live_expert, live_other = is_expert & live, ~is_expert & live
-            if live_expert.any() and live_other.any():
-                # log w = adv / (1 + alpha) + const, and adv = r + (gamma nu(s') - nu(s)): split the groups' gap
-                log_w = np.log(np.where(live, weights, 1.0))
-                adv_gap = (1 + model.alpha) * float(log_w[live_expert].mean() - log_w[live_other].mean())
+            if live_expert.any() and live_other.any():  # adv = r + (gamma nu(s') - nu(s)): split the groups' gap
+                adv_gap = float(adv[live_expert].mean() - adv[live_other].mean())
                 reward_gap = float(reward[live_expert].mean() - reward[live_other].mean())
                 out[f"reward_gap_t{t}"], out[f"nu_gap_t{t}"] = reward_gap, adv_gap - reward_gap
     weights = union_weights(model, sample)[2]
