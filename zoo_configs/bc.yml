@@ -55,3 +55,13 @@ HalfCheetah-v5:
   learning_rate: 3.0e-4
   batch_size: 256
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Box2D (the box2d extra), scripted expert, episodes end on landing or crashing: the small envs' budget.
+LunarLanderContinuous-v3:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  beta: 0.5
+  learning_rate: 3.0e-4
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[64, 64])"

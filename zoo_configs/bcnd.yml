@@ -62,3 +62,15 @@ HalfCheetah-v5:
   batch_size: 128
   learning_rate: 1.0e-4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Box2D (the box2d extra), scripted expert, episodes end on landing or crashing: the small envs' budget.
+LunarLanderContinuous-v3:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  n_policies: 5
+  n_iterations: 5
+  policy_steps: 1200
+  batch_size: 128
+  learning_rate: 1.0e-4
+  policy_kwargs: "dict(net_arch=[64, 64])"

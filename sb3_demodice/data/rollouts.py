@@ -10,7 +10,7 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_demodice.common.buffers import DataError
-from sb3_demodice.data.scripted import pendulum_swing_up
+from sb3_demodice.data.scripted import lunar_lander_heuristic, pendulum_swing_up
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer
@@ -127,11 +127,21 @@ def model_policy(model: BaseAlgorithm, deterministic: bool = True) -> BatchPolic
     return lambda obs: model.predict(obs, deterministic=deterministic)[0]
 
 
+#: The envs with a scripted expert, and its per-observation policy.
+SCRIPTED_EXPERTS: dict[str, PolicyFn] = {
+    "Pendulum-v1": pendulum_swing_up,
+    "LunarLanderContinuous-v3": lunar_lander_heuristic,
+}
+
+
 def scripted_policy(env_id: str) -> BatchPolicyFn:
     """The scripted expert of ``env_id`` as a batched policy; ``DataError`` where none exists."""
-    if env_id != "Pendulum-v1":
-        raise DataError(f"No scripted expert for '{env_id}' (only Pendulum-v1 has one): use --expert sac or ppo.")
-    return lambda obs: np.stack([pendulum_swing_up(o) for o in obs])
+    if env_id not in SCRIPTED_EXPERTS:
+        raise DataError(
+            f"No scripted expert for '{env_id}' (only {', '.join(SCRIPTED_EXPERTS)} have one): use --expert sac or ppo."
+        )
+    single = SCRIPTED_EXPERTS[env_id]
+    return lambda obs: np.stack([single(o) for o in obs])
 
 
 def epsilon_random(policy: BatchPolicyFn, action_space: gym.spaces.Box, epsilon: float, seed: int) -> BatchPolicyFn:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 #: Pendulum-v1 dynamics: theta'' = 15 sin(theta) + 3 u, so E = theta'^2 / 2 + 15 cos(theta) is 15 upright at rest.
@@ -22,3 +24,19 @@ def pendulum_swing_up(obs: np.ndarray) -> np.ndarray:
         direction = 1.0 if abs(theta_dot) < 1e-3 else np.sign(theta_dot)
         torque = 2.0 * direction if energy_gap < 0 else -2.0 * direction
     return np.array([np.clip(torque, -2.0, 2.0)], dtype=np.float32)
+
+
+#: What gymnasium's lunar-lander heuristic reads of its env: only whether the actions are continuous.
+_CONTINUOUS_LANDER = SimpleNamespace(unwrapped=SimpleNamespace(continuous=True))
+
+
+def lunar_lander_heuristic(obs: np.ndarray) -> np.ndarray:
+    """Gymnasium's own heuristic pilot (``gymnasium.envs.box2d.lunar_lander.heuristic``), for
+    LunarLanderContinuous-v3: about 286 mean return vs -211 random. Needs the ``box2d`` extra.
+
+    :param obs: (8,) = (x, y, vx, vy, angle, angular velocity, left leg contact, right leg contact)
+    :return: (2,) main and lateral engine throttles in [-1, 1]
+    """
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    return np.clip(np.asarray(heuristic(_CONTINUOUS_LANDER, obs), dtype=np.float32), -1.0, 1.0)

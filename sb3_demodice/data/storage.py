@@ -114,6 +114,11 @@ def check_env(env_id: str) -> gym.Env:
     """Make the env, or raise :class:`DataError` for an unknown id or a non-Box action space."""
     try:
         env = gym.make(env_id)
+    except gym.error.DependencyNotInstalled as err:
+        raise DataError(
+            f"'{env_id}' needs a package that is not installed ({err}); for the Box2D envs install "
+            "sb3-demodice's extra: pip install 'sb3-demodice[box2d]'."
+        ) from None
     except gym.error.Error as err:
         raise DataError(f"Unknown gymnasium env '{env_id}' ({err}); pass a registered id such as 'Pendulum-v1'.") from None
     if not isinstance(env.action_space, gym.spaces.Box):
