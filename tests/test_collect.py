@@ -15,7 +15,7 @@ from sb3_demodice.common.buffers import DataError
 from sb3_demodice.data.collect import collect
 from sb3_demodice.data.experts import TransitionRecorder, save_checkpoint, train_expert
 from sb3_demodice.data.minari import minari_transitions
-from sb3_demodice.data.rollouts import rollout_batched, rollout_episodes
+from sb3_demodice.data.rollouts import episode_returns, rollout_batched, rollout_episodes, scripted_policy
 from sb3_demodice.data.scripted import pendulum_swing_up
 from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, datasets_root, env_name, write_dataset
 
@@ -40,6 +40,27 @@ def test_ids_and_env_checks() -> None:
         check_env("CartPole-v1")
     with pytest.raises(DataError, match="Unknown gymnasium env"):
         collect("NoSuchEnv-v0")
+
+
+def test_missing_env_dependency_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    def make(env_id: str, **kwargs: object) -> gym.Env:
+        raise gym.error.DependencyNotInstalled("Box2D is not installed")
+
+    monkeypatch.setattr(gym, "make", make)
+    with pytest.raises(DataError, match=r"sb3-demodice\[box2d\]"):
+        check_env("LunarLanderContinuous-v3")
+
+
+def test_scripted_lunar_lander_pilot_lands_where_random_crashes() -> None:
+    pytest.importorskip("Box2D")
+    policy = scripted_policy("LunarLanderContinuous-v3")
+    actions = policy(np.zeros((3, 8), dtype=np.float32))
+    assert actions.shape == (3, 2) and actions.dtype == np.float32 and np.abs(actions).max() <= 1.0
+    pilot = episode_returns(rollout_batched("LunarLanderContinuous-v3", policy, 3, seed=0))
+    random = episode_returns(rollout_batched("LunarLanderContinuous-v3", None, 3, seed=0))
+    assert pilot.min() > 200 > 0 > random.max()  # gymnasium's reward_threshold is 200
+    with pytest.raises(DataError, match="No scripted expert"):
+        scripted_policy("Hopper-v5")
 
 
 def test_rollout_batched_is_rollout_episodes_in_parallel() -> None:
