@@ -9,15 +9,19 @@ Inputs are the sweep's JSON results and/or rl-zoo run folders written by ``sb3-d
 from __future__ import annotations
 
 import json
+import textwrap
 from collections import defaultdict
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sb3_demodice.common.extras import require
 from sb3_demodice.sweep import LAST_K, run_result
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Panel order: the paper's tasks first, anything else after, alphabetically.
 TASK_ORDER = ("M1", "M2", "M3", "I1", "I2", "I3", "RB")
@@ -78,8 +82,15 @@ def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.asarray(runs[0]["eval"]["timesteps"][:length]), mean, se
 
 
-def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | None = None) -> Path:
-    """Write the learning-curve figure (one panel per (env, task)) to ``out`` (PNG, PDF, ... by suffix)."""
+#: Characters of the figure title per inch of figure width (matplotlib's "large" suptitle, ~14 pt).
+TITLE_CHARS_PER_INCH = 8
+
+
+def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Figure:
+    """The learning-curve figure: one panel per (env, task), a line per label with its s.e. band, one legend below.
+
+    The title is wrapped to the figure's width, so a one-panel figure does not cut it off.
+    """
     matplotlib = require("plots", "matplotlib")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -108,9 +119,17 @@ def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | Non
     handles = [plt.Line2D([], [], color=colors[label], linewidth=2) for label in labels]
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small", frameon=False)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(textwrap.fill(title, width=int(TITLE_CHARS_PER_INCH * fig.get_figwidth())))
     legend_rows = -(-len(labels) // 5)
     fig.tight_layout(rect=(0, 0.06 * legend_rows / rows, 1, 1))
+    return fig
+
+
+def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | None = None) -> Path:
+    """Write :func:`curves_figure` to ``out`` (PNG, PDF, ... by suffix)."""
+    import matplotlib.pyplot as plt
+
+    fig = curves_figure(results, title)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)

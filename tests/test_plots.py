@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from sb3_demodice.cli import main
-from sb3_demodice.plots import curve, load_results, table
+from sb3_demodice.plots import curve, curves_figure, load_results, table
 
 
 def fake_result(label: str, task: str, seed: int, final: float) -> dict[str, object]:
@@ -78,3 +78,16 @@ def test_one_table_per_env(results_dir: Path) -> None:
         "| algorithm | Reacher-v5 M3 |",
     ]
     assert blocks[1].splitlines()[2] == "| bc@beta=0 | 22.0 ± 1.2 (n=3) |"
+
+
+def test_a_long_title_fits_a_one_panel_figure(results_dir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    one_panel = [result for result in load_results([results_dir]) if result["task"] == "M3"]
+    fig = curves_figure(one_panel, "sb3-demodice on the local suite (zoo_configs budgets), a title longer than a panel")
+    fig.canvas.draw()
+    title = fig.get_suptitle()
+    box = fig._suptitle.get_window_extent()
+    plt.close(fig)
+    assert "\n" in title  # wrapped, and every line inside the figure
+    assert 0 <= box.x0 < box.x1 <= fig.bbox.width
