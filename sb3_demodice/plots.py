@@ -84,12 +84,14 @@ def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 #: Characters of the figure title per inch of figure width (matplotlib's "large" suptitle, ~14 pt).
 TITLE_CHARS_PER_INCH = 8
+#: Width of one legend entry ("bc@beta=0.25" in the small font, with its line), for the legend's column count.
+LEGEND_INCHES_PER_ENTRY = 1.6
 
 
 def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Figure:
     """The learning-curve figure: one panel per (env, task), a line per label with its s.e. band, one legend below.
 
-    The title is wrapped to the figure's width, so a one-panel figure does not cut it off.
+    The title is wrapped, and the legend given as many columns as fit, so a one-panel figure cuts neither off.
     """
     matplotlib = require("plots", "matplotlib")
     matplotlib.use("Agg")
@@ -117,10 +119,11 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
         ax.set_visible(False)
     # one legend for the figure, below the panels, so no line is hidden behind it
     handles = [plt.Line2D([], [], color=colors[label], linewidth=2) for label in labels]
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small", frameon=False)
+    ncol = max(1, min(len(labels), 5, int(fig.get_figwidth() / LEGEND_INCHES_PER_ENTRY)))
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize="small", frameon=False)
     if title:
         fig.suptitle(textwrap.fill(title, width=int(TITLE_CHARS_PER_INCH * fig.get_figwidth())))
-    legend_rows = -(-len(labels) // 5)
+    legend_rows = -(-len(labels) // ncol)
     fig.tight_layout(rect=(0, 0.06 * legend_rows / rows, 1, 1))
     return fig
 

@@ -80,14 +80,16 @@ def test_one_table_per_env(results_dir: Path) -> None:
     assert blocks[1].splitlines()[2] == "| bc@beta=0 | 22.0 ± 1.2 (n=3) |"
 
 
-def test_a_long_title_fits_a_one_panel_figure(results_dir: Path) -> None:
+def test_title_and_legend_fit_a_one_panel_figure(results_dir: Path) -> None:
     import matplotlib.pyplot as plt
 
-    one_panel = [result for result in load_results([results_dir]) if result["task"] == "M3"]
+    results = load_results([results_dir])
+    more = [{**r, "label": f"bc@beta=0.{k}5", "run_dir": f"{r['run_dir']}/{k}"} for r in results for k in range(4)]
+    one_panel = [result for result in results + more if result["task"] == "M3"]  # 6 labels
     fig = curves_figure(one_panel, "sb3-demodice on the local suite (zoo_configs budgets), a title longer than a panel")
     fig.canvas.draw()
-    title = fig.get_suptitle()
-    box = fig._suptitle.get_window_extent()
+    title, boxes = fig.get_suptitle(), [fig._suptitle.get_window_extent(), fig.legends[0].get_window_extent()]
     plt.close(fig)
-    assert "\n" in title  # wrapped, and every line inside the figure
-    assert 0 <= box.x0 < box.x1 <= fig.bbox.width
+    assert "\n" in title  # wrapped
+    for box in boxes:  # the title and the legend lie inside the figure
+        assert 0 <= box.x0 < box.x1 <= fig.bbox.width and 0 <= box.y0 < box.y1 <= fig.bbox.height
