@@ -88,6 +88,10 @@ TITLE_CHARS_PER_INCH = 8
 LEGEND_INCHES_PER_ENTRY = 1.6
 
 
+def _thousands(value: float, _position: int) -> str:
+    return f"{value / 1000:g}k" if value else "0"
+
+
 def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Figure:
     """The learning-curve figure: one panel per (env, task), a line per label with its s.e. band, one legend below.
 
@@ -96,6 +100,7 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
     matplotlib = require("plots", "matplotlib")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib import ticker
 
     panels = group(results)
     labels = sorted({label for lines in panels.values() for label in lines})
@@ -113,6 +118,7 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
             ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
         ax.set_title(f"{env} {task} (seeds: {'/'.join(map(str, seeds))})", fontsize="medium")
         ax.set_xlabel("gradient steps")
+        ax.xaxis.set_major_formatter(ticker.FuncFormatter(_thousands))  # "150k", not "150000", so labels never touch
         if index % cols == 0:
             ax.set_ylabel("normalized score")
     for ax in list(axes.flat)[len(panels) :]:

@@ -89,7 +89,9 @@ def test_title_and_legend_fit_a_one_panel_figure(results_dir: Path) -> None:
     fig = curves_figure(one_panel, "sb3-demodice on the local suite (zoo_configs budgets), a title longer than a panel")
     fig.canvas.draw()
     title, boxes = fig.get_suptitle(), [fig._suptitle.get_window_extent(), fig.legends[0].get_window_extent()]
+    ticks = [label.get_text() for label in fig.axes[0].get_xticklabels() if 1000 <= label.get_position()[0] <= 5000]
     plt.close(fig)
     assert "\n" in title  # wrapped
+    assert ticks and all(tick.endswith("k") for tick in ticks)  # gradient steps in thousands: "5k", not "5000"
     for box in boxes:  # the title and the legend lie inside the figure
         assert 0 <= box.x0 < box.x1 <= fig.bbox.width and 0 <= box.y0 < box.y1 <= fig.bbox.height
