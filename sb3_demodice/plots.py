@@ -89,6 +89,7 @@ LEGEND_INCHES_PER_ENTRY = 1.6
 
 
 def _thousands(value: float, _position: int) -> str:
+    """A tick label in thousands of gradient steps: 150000 -> "150k"."""
     return f"{value / 1000:g}k" if value else "0"
 
 

@@ -32,7 +32,7 @@ _CONTINUOUS_LANDER = SimpleNamespace(unwrapped=SimpleNamespace(continuous=True))
 
 def lunar_lander_heuristic(obs: np.ndarray) -> np.ndarray:
     """Gymnasium's own heuristic pilot (``gymnasium.envs.box2d.lunar_lander.heuristic``), for
-    LunarLanderContinuous-v3: about 286 mean return vs -211 random. Needs the ``box2d`` extra.
+    LunarLanderContinuous-v3: mean return 281 over 410 episodes vs -222 random. Needs the ``box2d`` extra.
 
     :param obs: (8,) = (x, y, vx, vy, angle, angular velocity, left leg contact, right leg contact)
     :return: (2,) main and lateral engine throttles in [-1, 1]
