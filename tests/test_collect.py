@@ -64,8 +64,7 @@ def test_scripted_lunar_lander_pilot_lands_where_random_crashes() -> None:
 
 
 def test_rollout_batched_is_rollout_episodes_in_parallel() -> None:
-    policy = lambda obs: np.stack([pendulum_swing_up(o) for o in obs])  # noqa: E731
-    batched = rollout_batched("Pendulum-v1", policy, 5, seed=7, n_envs=3)
+    batched = rollout_batched("Pendulum-v1", scripted_policy("Pendulum-v1"), 5, seed=7, n_envs=3)
     single = rollout_episodes(gym.make("Pendulum-v1"), pendulum_swing_up, 5, seed=7)
     for a, b in zip(batched, single, strict=True):
         assert a.seed == b.seed and len(a.observations) == len(a.actions) + 1 == 201
