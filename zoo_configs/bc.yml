@@ -65,3 +65,13 @@ LunarLanderContinuous-v3:
   learning_rate: 3.0e-4
   batch_size: 256
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# MuJoCo, SAC expert ([64, 64], 40k steps), episodes of up to 1000 steps: the small envs' budget.
+InvertedDoublePendulum-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  beta: 0.5
+  learning_rate: 3.0e-4
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[64, 64])"

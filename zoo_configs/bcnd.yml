@@ -74,3 +74,15 @@ LunarLanderContinuous-v3:
   batch_size: 128
   learning_rate: 1.0e-4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# MuJoCo, SAC expert ([64, 64], 40k steps), episodes of up to 1000 steps: the small envs' budget.
+InvertedDoublePendulum-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  n_policies: 5
+  n_iterations: 5
+  policy_steps: 1200
+  batch_size: 128
+  learning_rate: 1.0e-4
+  policy_kwargs: "dict(net_arch=[64, 64])"

@@ -99,3 +99,18 @@ LunarLanderContinuous-v3:
   discriminator_gradient_penalty: 10.0
   nu_gradient_penalty: 1.0e-4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# MuJoCo, SAC expert ([64, 64], 40k steps), episodes of up to 1000 steps: the small envs' budget.
+InvertedDoublePendulum-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  alpha: 0.05
+  gamma: 0.99
+  learning_rate: 3.0e-4
+  critic_learning_rate: 3.0e-4
+  discriminator_learning_rate: 3.0e-4
+  batch_size: 256
+  discriminator_gradient_penalty: 10.0
+  nu_gradient_penalty: 1.0e-4
+  policy_kwargs: "dict(net_arch=[64, 64])"

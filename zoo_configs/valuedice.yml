@@ -86,3 +86,17 @@ LunarLanderContinuous-v3:
   nu_gradient_penalty: 10.0
   actor_orthogonal_regularization: 1.0e-4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# MuJoCo, SAC expert ([64, 64], 40k steps), episodes of up to 1000 steps: the small envs' budget.
+InvertedDoublePendulum-v5:
+  n_timesteps: 30000
+  policy: MlpPolicy
+  task: M3
+  learning_rate: 1.0e-4
+  nu_learning_rate: 1.0e-3
+  batch_size: 256
+  gamma: 0.99
+  replay_regularization: 0.1
+  nu_gradient_penalty: 10.0
+  actor_orthogonal_regularization: 1.0e-4
+  policy_kwargs: "dict(net_arch=[64, 64])"
