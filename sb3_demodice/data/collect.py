@@ -41,7 +41,7 @@ _SEED_OFFSETS = {"random": 100_000, "expert": 200_000, "medium": 300_000, "snaps
 @dataclass(frozen=True)
 class EnvDefaults:
     """Per-env defaults of ``collect``, chosen so each env of the local suite regenerates on a 2-core CPU: under 15
-    minutes for the three small envs, about 2.2 hours of one core for HalfCheetah-v5 (its SAC expert).
+    minutes for each small env, about 2.2 hours of one core for HalfCheetah-v5 (its SAC expert).
 
     :param expert: the default expert: ``"sac"``, ``"ppo"`` or ``"scripted"``
     :param training: per algorithm, (training budget in env steps, keyword arguments of the SB3 algorithm);
