@@ -1,4 +1,4 @@
-"""Why DemoDICE stays below 80 on HalfCheetah-v5 and InvertedPendulum-v5 M3: what Eq. 20's weights feed the actor.
+"""Why DemoDICE fails on the M tasks of HalfCheetah-v5 and the inverted pendulums: what Eq. 20's weights feed the actor.
 
 Trains DemoDICE with the env's zoo_configs entry (the grid's settings, ``--set key=value`` to change one) and,
 every ``--every`` updates, reports on the union D^U (a fixed random subset of at most 200k rows for the global
@@ -15,7 +15,12 @@ figures):
 - ``log_std``: the actor's log-std (the default policy's is one state-independent vector);
 - ``ess``: the effective sample size of the weights, (sum w)^2 / sum w^2, as a fraction of the rows;
 - ``non_expert_mean_grad_share``: the share of sum_i w_i |d(-log pi(a_i|s_i)) / d mean| held by non-expert rows,
-  i.e. how much of the pull on the actor's mean comes from them (the pull of a row grows as |a - mean| / std^2).
+  i.e. how much of the pull on the actor's mean comes from them (the pull of a row grows as |a - mean| / std^2);
+- ``expert_data_share`` (of all the union's real rows, not the sample): the share of the weight held by D^E's own
+  rows, with ``expert_data_rows`` their share of the rows, and ``episodes_for_90pct``: the fewest episodes of the
+  union that hold 90% of the weight. Eq. 20 clones whatever the weight sits on: if it sits on D^E's one episode,
+  DemoDICE learns what BC(beta=1) does, however many expert episodes D^I holds;
+- ``weight_share_t{t}``: the share of all the weight held by the rows at step t (of the real rows, as above).
 
 Results are keyed by env, task, seed, steps and the ``--set`` overrides.
 
@@ -78,6 +83,14 @@ def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, 
     sample_expert[real] = expert[sample.numpy()[real]]
     pull = mean_pull(model, sample, weights)
     out["ess"] = float(weights.sum() ** 2 / np.square(weights).sum() / len(weights))
+    real_weights = union_weights(model)[2][: len(expert)]
+    n_expert_data = len(model.expert_data)  # the union is D^E's rows, then D^I's
+    out["expert_data_share"] = float(real_weights[:n_expert_data].sum() / real_weights.sum())
+    out["expert_data_rows"] = n_expert_data / len(expert)
+    per_episode = np.sort(np.bincount(model.union_data.episode_ids, weights=real_weights))[::-1]
+    out["episodes_for_90pct"] = int(np.searchsorted(np.cumsum(per_episode), 0.9 * per_episode.sum()) + 1)
+    for t in STEPS_IN_EPISODE:
+        out[f"weight_share_t{t}"] = float(real_weights[steps == t].sum() / real_weights.sum())
     out["non_expert_mean_grad_share"] = float(pull[~sample_expert].sum() / pull.sum())
     with th.no_grad():
         out["log_std"] = model.policy.actor.dist_params(model.union_buffer.observations[:1])[1][0].tolist()
