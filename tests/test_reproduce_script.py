@@ -1,4 +1,5 @@
-"""benchmarks/reproduce.py's table step: the generated block is replaced in place, and only from the default folder."""
+"""benchmarks/reproduce.py: the table step replaces the generated block in place, and only from the default folder; every
+grid env has its own configs."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+import yaml
+
+from sb3_demodice import zoo
+from sb3_demodice.data.collect import ENV_DEFAULTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,3 +67,14 @@ def test_rescore_recomputes_scores_from_the_returns_once(reproduce, tmp_path: Pa
     assert rescored["final_normalized_score"] == pytest.approx(expected.mean(axis=1)[-2:].mean())
     assert rescored["rescored"] and len(rescored["reference_returns"]) == 2
     assert reproduce.rescore(tmp_path) == []  # nothing left to change
+
+
+def test_every_grid_env_has_its_own_entries(reproduce) -> None:
+    """A grid env without its own zoo_configs entry would silently run the paper's 1M-step default, and without
+    collect defaults its datasets would come from a generic SAC expert."""
+    for env_id in reproduce.ENVS:
+        assert env_id in ENV_DEFAULTS, env_id
+        for algo in {name.split("@")[0] for name in reproduce.ALGOS}:
+            config = yaml.safe_load(zoo.default_config(algo).read_text())
+            assert env_id in config, (algo, env_id)
+            assert config[env_id]["n_timesteps"] < config["default"]["n_timesteps"], (algo, env_id)
