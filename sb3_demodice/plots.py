@@ -84,6 +84,8 @@ def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 #: Characters of the figure title per inch of figure width (matplotlib's "large" suptitle, ~14 pt).
 TITLE_CHARS_PER_INCH = 8
+#: Height of one line of that title, in inches (14 pt plus line spacing).
+TITLE_INCHES_PER_LINE = 0.28
 #: Width of one legend entry ("bc@beta=0.25" in the small font, with its line), for the legend's column count.
 LEGEND_INCHES_PER_ENTRY = 1.6
 
@@ -128,10 +130,14 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
     handles = [plt.Line2D([], [], color=colors[label], linewidth=2) for label in labels]
     ncol = max(1, min(len(labels), 5, int(fig.get_figwidth() / LEGEND_INCHES_PER_ENTRY)))
     fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize="small", frameon=False)
+    top = 1.0
     if title:
-        fig.suptitle(textwrap.fill(title, width=int(TITLE_CHARS_PER_INCH * fig.get_figwidth())))
+        wrapped = textwrap.fill(title, width=int(TITLE_CHARS_PER_INCH * fig.get_figwidth()))
+        fig.suptitle(wrapped)
+        # tight_layout does not move the panels below a suptitle: keep its lines' height free at the top
+        top -= (TITLE_INCHES_PER_LINE * (wrapped.count("\n") + 1) + 0.1) / fig.get_figheight()
     legend_rows = -(-len(labels) // ncol)
-    fig.tight_layout(rect=(0, 0.06 * legend_rows / rows, 1, 1))
+    fig.tight_layout(rect=(0, 0.06 * legend_rows / rows, 1, top))
     return fig
 
 

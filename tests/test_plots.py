@@ -95,3 +95,19 @@ def test_title_and_legend_fit_a_one_panel_figure(results_dir: Path) -> None:
     assert ticks and all(tick.endswith("k") for tick in ticks)  # gradient steps in thousands: "5k", not "5000"
     for box in boxes:  # the title and the legend lie inside the figure
         assert 0 <= box.x0 < box.x1 <= fig.bbox.width and 0 <= box.y0 < box.y1 <= fig.bbox.height
+
+
+def test_the_title_stays_above_every_panel_of_a_many_row_figure(results_dir: Path) -> None:
+    """With 5 rows of panels (the reproduction grid's), tight_layout alone let the suptitle overlap the first titles."""
+    import matplotlib.pyplot as plt
+
+    results = load_results([results_dir])
+    grid = [{**r, "env": f"Env{k}-v0", "run_dir": f"{r['run_dir']}/{k}"} for r in results for k in range(10)]
+    fig = curves_figure(grid, "sb3-demodice on the local suite (zoo_configs budgets)")
+    fig.canvas.draw()
+    title_bottom = fig._suptitle.get_window_extent().y0
+    panel_tops = [ax.title.get_window_extent().y1 for ax in fig.axes if ax.get_visible()]
+    rows = len({round(ax.get_position().y0, 3) for ax in fig.axes if ax.get_visible()})
+    plt.close(fig)
+    assert rows >= 3
+    assert title_bottom >= max(panel_tops)
