@@ -73,6 +73,7 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
     # ~25 steps/s; the env's reward_threshold is 4800, D4RL's expert 12135): a modest demonstrator. On the 80k one,
     # BC on a single expert episode already scored 72, so the env did not test the paper's claim; pass -n for more
     "HalfCheetah-v5": EnvDefaults("sac", {"sac": (200_000, {})}),
+    # SAC ([64, 64]) returns 9359.8 after 40k steps here (reward_threshold 9100); datasets included, ~10 min
     "InvertedDoublePendulum-v5": EnvDefaults("sac", {"sac": (40_000, _SMALL_SAC)}),
     # gymnasium's heuristic pilot (box2d extra); its episodes end on landing or crashing, ~200 steps (random ~110)
     "LunarLanderContinuous-v3": EnvDefaults("scripted"),
