@@ -63,34 +63,37 @@ def mean_pull(model: DemoDICE, rows: th.Tensor, weights: np.ndarray) -> np.ndarr
 def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, float | list[float]]:
     """The module docstring's figures, without the score; ``sample`` (K,) rows of the union, ``steps`` (N,)."""
     expert = model.union_data.source == SOURCE_EXPERT
+    n_real = len(expert)
+    # one pass over the whole buffer (the real rows, then the appended absorbing rows); every figure is a ratio of
+    # weights, so each group of rows below can take its slice of these
+    reward, _, all_weights, adv = union_weights(model)
+    weights = all_weights[:n_real]
     out: dict[str, float | list[float]] = {}
     for t in STEPS_IN_EPISODE:
         rows = np.flatnonzero(steps == t)
+        out[f"weight_share_t{t}"] = float(weights[rows].sum() / weights.sum())
         if len(rows):
-            reward, _, weights, adv = union_weights(model, th.as_tensor(rows))
-            is_expert = expert[rows]
-            out[f"non_expert_share_t{t}"] = float(weights[~is_expert].sum() / weights.sum())
+            is_expert, step_weights, step_adv, step_reward = expert[rows], weights[rows], adv[rows], reward[rows]
+            out[f"non_expert_share_t{t}"] = float(step_weights[~is_expert].sum() / step_weights.sum())
             out[f"non_expert_rows_t{t}"] = float((~is_expert).mean())
-            live = np.isfinite(adv)  # -inf: a transition into the absorbing state, which has no weight
+            live = np.isfinite(step_adv)  # -inf: a transition into the absorbing state, which has no weight
             live_expert, live_other = is_expert & live, ~is_expert & live
             if live_expert.any() and live_other.any():  # adv = r + (gamma nu(s') - nu(s)): split the groups' gap
-                adv_gap = float(adv[live_expert].mean() - adv[live_other].mean())
-                reward_gap = float(reward[live_expert].mean() - reward[live_other].mean())
+                adv_gap = float(step_adv[live_expert].mean() - step_adv[live_other].mean())
+                reward_gap = float(step_reward[live_expert].mean() - step_reward[live_other].mean())
                 out[f"reward_gap_t{t}"], out[f"nu_gap_t{t}"] = reward_gap, adv_gap - reward_gap
-    weights = union_weights(model, sample)[2]
-    real = sample.numpy() < len(expert)  # appended absorbing rows count as non-expert
-    sample_expert = np.zeros(len(sample), dtype=bool)
-    sample_expert[real] = expert[sample.numpy()[real]]
-    pull = mean_pull(model, sample, weights)
-    out["ess"] = float(weights.sum() ** 2 / np.square(weights).sum() / len(weights))
-    real_weights = union_weights(model)[2][: len(expert)]
     n_expert_data = len(model.expert_data)  # the union is D^E's rows, then D^I's
-    out["expert_data_share"] = float(real_weights[:n_expert_data].sum() / real_weights.sum())
-    out["expert_data_rows"] = n_expert_data / len(expert)
-    per_episode = np.sort(np.bincount(model.union_data.episode_ids, weights=real_weights))[::-1]
+    out["expert_data_share"] = float(weights[:n_expert_data].sum() / weights.sum())
+    out["expert_data_rows"] = n_expert_data / n_real
+    per_episode = np.sort(np.bincount(model.union_data.episode_ids, weights=weights))[::-1]
     out["episodes_for_90pct"] = int(np.searchsorted(np.cumsum(per_episode), 0.9 * per_episode.sum()) + 1)
-    for t in STEPS_IN_EPISODE:
-        out[f"weight_share_t{t}"] = float(real_weights[steps == t].sum() / real_weights.sum())
+    rows = sample.numpy()
+    sample_weights = all_weights[rows]
+    real = rows < n_real  # appended absorbing rows count as non-expert
+    sample_expert = np.zeros(len(rows), dtype=bool)
+    sample_expert[real] = expert[rows[real]]
+    pull = mean_pull(model, sample, sample_weights)
+    out["ess"] = float(sample_weights.sum() ** 2 / np.square(sample_weights).sum() / len(sample_weights))
     out["non_expert_mean_grad_share"] = float(pull[~sample_expert].sum() / pull.sum())
     with th.no_grad():
         out["log_std"] = model.policy.actor.dist_params(model.union_buffer.observations[:1])[1][0].tolist()
