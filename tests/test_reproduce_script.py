@@ -72,9 +72,10 @@ def test_rescore_recomputes_scores_from_the_returns_once(reproduce, tmp_path: Pa
 def test_every_grid_env_has_its_own_entries(reproduce) -> None:
     """A grid env without its own zoo_configs entry would silently run the paper's 1M-step default, and without
     collect defaults its datasets would come from a generic SAC expert."""
+    algos = {name.split("@")[0] for name in reproduce.ALGOS}
+    configs = {algo: yaml.safe_load(zoo.default_config(algo).read_text()) for algo in algos}
     for env_id in reproduce.ENVS:
         assert env_id in ENV_DEFAULTS, env_id
-        for algo in {name.split("@")[0] for name in reproduce.ALGOS}:
-            config = yaml.safe_load(zoo.default_config(algo).read_text())
+        for algo, config in configs.items():
             assert env_id in config, (algo, env_id)
             assert config[env_id]["n_timesteps"] < config["default"]["n_timesteps"], (algo, env_id)
