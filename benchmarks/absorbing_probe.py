@@ -27,9 +27,10 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_demodice import DemoDICE, zoo
@@ -60,6 +61,15 @@ def grid_kwargs(env_id: str, algo: str = "demodice") -> dict:
         entry.pop(key, None)
     entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
     return entry
+
+
+def mean_return(model: BaseAlgorithm, env_id: str, episodes: int, seed: int = 0) -> float:
+    """Mean return of ``episodes`` deterministic episodes of ``model`` from the start states of env seed ``seed``: the
+    same starts for every model and every rerun, so a probe's scores reproduce."""
+    env = make_vec_env(env_id, n_envs=1, seed=seed)
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes)
+    env.close()
+    return float(mean)
 
 
 def union_weights(model: DemoDICE, rows: th.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -124,7 +134,7 @@ def main() -> None:
     rows = []
     for _ in range(4):
         model.learn(args.steps // 4, reset_num_timesteps=False)
-        returns, _ = evaluate_policy(model, gym.make(args.env), n_eval_episodes=10)
+        returns = mean_return(model, args.env, 10)
         rows.append({"step": model.num_timesteps, "score": float(normalized_score(args.env, returns)), **weight_shares(model)})
         print(json.dumps({key: round(value, 4) for key, value in rows[-1].items()}), flush=True)
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}

@@ -16,11 +16,9 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
-from absorbing_probe import grid_kwargs
-from stable_baselines3.common.evaluation import evaluate_policy
+from absorbing_probe import grid_kwargs, mean_return
 
 from sb3_demodice import BC, zoo
 from sb3_demodice.common.buffers import SOURCE_NON_EXPERT
@@ -47,7 +45,7 @@ def main() -> None:
         for seed in (int(item) for item in args.seeds.split(",")):
             expert, imperfect = make_task(args.task, args.env, seed=seed, n_non_expert=count)
             model = BC("MlpPolicy", args.env, expert, imperfect, seed=seed, **entry).learn(steps)
-            returns, _ = evaluate_policy(model, gym.make(args.env), n_eval_episodes=args.episodes)
+            returns = mean_return(model, args.env, args.episodes)
             score = float(np.mean(normalized_score(returns=returns, **reference)))
             share = float(np.mean(imperfect.source == SOURCE_NON_EXPERT))
             rows.append({"seed": seed, "score": score, "non_expert_row_share": share, "imperfect_rows": len(imperfect)})

@@ -21,9 +21,8 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import torch as th
-from stable_baselines3.common.evaluation import evaluate_policy
+from absorbing_probe import mean_return
 
 from sb3_demodice import BC, ValueDICE
 from sb3_demodice.data.tasks import make_task, normalized_score
@@ -67,11 +66,11 @@ def main() -> None:
     rows = []
     for _ in range(4):
         model.learn(args.steps // 4, reset_num_timesteps=False)
-        returns, _ = evaluate_policy(model, gym.make(env_id), n_eval_episodes=10)
+        returns = mean_return(model, env_id, 10)
         rows.append({"step": model.num_timesteps, "score": float(normalized_score(env_id, returns)), **nu_diagnostics(model)})
         print(json.dumps(rows[-1]), flush=True)
     bc = BC("MlpPolicy", env_id, expert, imperfect, beta=1.0, policy_kwargs={"net_arch": [64, 64]}, seed=args.seed)
-    bc_returns, _ = evaluate_policy(bc.learn(args.steps), gym.make(env_id), n_eval_episodes=10)
+    bc_returns = mean_return(bc.learn(args.steps), env_id, 10)
     bc_score = float(normalized_score(env_id, bc_returns))
     print(f"BC(beta=1) on the same D^E, {args.steps} updates: {bc_score:.1f}")
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}

@@ -33,13 +33,11 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 import yaml
-from absorbing_probe import grid_kwargs, steps_in_episode, union_weights
+from absorbing_probe import grid_kwargs, mean_return, steps_in_episode, union_weights
 from stable_baselines3.common.distributions import TanhBijector
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_demodice import DemoDICE, zoo
 from sb3_demodice.common.buffers import SOURCE_EXPERT
@@ -122,7 +120,7 @@ def main() -> None:
         if not rows:  # the buffers exist once learn() has run
             steps = steps_in_episode(model.union_data.episode_ids)
             sample = th.randperm(len(model.union_buffer), generator=th.Generator().manual_seed(0))[:MAX_ROWS]
-        returns, _ = evaluate_policy(model, gym.make(args.env), n_eval_episodes=args.episodes)
+        returns = mean_return(model, args.env, args.episodes)
         score = float(np.mean(normalized_score(returns=returns, **reference)))
         rows.append({"step": model.num_timesteps, "score": score, **figures(model, sample, steps)})
         print(json.dumps({k: np.round(v, 3).tolist() for k, v in rows[-1].items()}), flush=True)

@@ -12,10 +12,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
-import gymnasium as gym
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.monitor import Monitor
 
 from sb3_demodice import BC, DemoDICE
 from sb3_demodice.data.tasks import make_task, normalized_score
@@ -38,7 +37,7 @@ def main() -> None:
         "BC(beta=1)": BC("MlpPolicy", "Pendulum-v1", expert_data, imperfect_data, beta=1.0, **small),
         "BC(beta=0)": BC("MlpPolicy", "Pendulum-v1", expert_data, imperfect_data, beta=0.0, **small),
     }
-    env = Monitor(gym.make("Pendulum-v1"))
+    env = make_vec_env("Pendulum-v1", n_envs=1)
     scores = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, model in models.items():
@@ -48,6 +47,7 @@ def main() -> None:
             path = Path(tmp) / f"{name}.zip"
             model.save(path)
             loaded = type(model).load(path)  # no env, no datasets: a saved model only needs its policy
+            env.seed(args.seed)  # every model is scored from the same start states, and a rerun prints the same scores
             mean, std = evaluate_policy(loaded, env, n_eval_episodes=args.eval_episodes, deterministic=True)
             scores[name] = (mean, std, normalized_score("Pendulum-v1", mean, embedded=True))
     print("\nalgorithm     return (mean +- std)   normalized score")
