@@ -22,7 +22,7 @@ figures):
   DemoDICE learns what BC(beta=1) does, however many expert episodes D^I holds;
 - ``weight_share_t{t}``: the share of all the weight held by the rows at step t (of the real rows, as above).
 
-Results are keyed by env, task, seed, steps and the ``--set`` overrides.
+Results are keyed by env, task, seed, steps, ``--n-expert`` (when not 1) and the ``--set`` overrides.
 
     python benchmarks/weights_probe.py --env HalfCheetah-v5 --steps 100000 --every 10000
 """
@@ -106,12 +106,13 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5000)
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-expert", type=int, default=1, help="|D^E| in episodes (the paper's expert-coverage axis)")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override a zoo_configs value (YAML)")
     args = parser.parse_args()
     th.set_num_threads(1)
     entry = grid_kwargs(args.env)
     overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
-    expert, imperfect = make_task(args.task, args.env, seed=args.seed)
+    expert, imperfect = make_task(args.task, args.env, seed=args.seed, n_expert=args.n_expert)
     model = DemoDICE("MlpPolicy", args.env, expert, imperfect, seed=args.seed, **{**entry, **overrides})
     reference = zoo.score_reference(args.env, {"task": args.task})
     rows = []
@@ -125,7 +126,7 @@ def main() -> None:
         rows.append({"step": model.num_timesteps, "score": score, **figures(model, sample, steps)})
         print(json.dumps({k: np.round(v, 3).tolist() for k, v in rows[-1].items()}), flush=True)
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    suffix = "".join(f"-{item}" for item in args.set)
+    suffix = (f"-n_expert{args.n_expert}" if args.n_expert != 1 else "") + "".join(f"-{item}" for item in args.set)
     results[f"{args.env}-{args.task}-seed{args.seed}-steps{args.steps}{suffix}"] = rows
     RESULTS.write_text(json.dumps(results, indent=1))
 
