@@ -168,7 +168,8 @@ def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
     """The result of one rl-zoo run folder (``evaluations.npz`` with ``normalized_scores``, ``<env>/config.yml``).
 
     ``eval``: per evaluation, the gradient step, the episode returns and normalized scores and their means;
-    ``final_normalized_score``: the mean of the last ``last_k`` evaluation means.
+    ``final_normalized_score``: the mean of the last ``last_k`` evaluation means; ``data``: the fingerprint,
+    transitions and episodes of its expert and imperfect data (``data.yml``; None for runs from before it existed).
     """
     run_dir = Path(run_dir)
     with np.load(run_dir / "evaluations.npz") as data:
@@ -178,6 +179,7 @@ def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
     params_dir = next(p for p in run_dir.iterdir() if (p / "config.yml").is_file())
     config = dict(yaml.load((params_dir / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
     args = dict(yaml.load((params_dir / "args.yml").read_text(), Loader=yaml.UnsafeLoader))
+    data_file = params_dir / "data.yml"
     return {
         "algo": args["algo"],
         "env": args["env"],
@@ -186,6 +188,7 @@ def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
         "n_timesteps": args["n_timesteps"] if args["n_timesteps"] > 0 else config["n_timesteps"],
         "config": config,
         "run_dir": str(run_dir),
+        "data": yaml.safe_load(data_file.read_text()) if data_file.is_file() else None,
         "eval": {
             "timesteps": timesteps.tolist(),
             "returns": returns.tolist(),

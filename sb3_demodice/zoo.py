@@ -38,7 +38,8 @@ import rl_zoo3.train  # noqa: E402
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
-from sb3_demodice.common.buffers import DataError  # noqa: E402
+from sb3_demodice.common.buffers import DataError, Transitions  # noqa: E402
+from sb3_demodice.data.loader import load_transitions  # noqa: E402
 from sb3_demodice.data.storage import dataset_id  # noqa: E402
 from sb3_demodice.data.tasks import make_task, normalized_score  # noqa: E402
 from sb3_demodice.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
@@ -88,8 +89,8 @@ def config_entry(algo: str, env_id: str) -> dict[str, Any]:
     return config.get(env_id, config["default"])
 
 
-def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Any]:
-    """``expert_data`` / ``imperfect_data`` for the model from the YAML's data keys.
+def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Transitions]:
+    """``expert_data`` / ``imperfect_data`` for the model from the YAML's data keys, loaded.
 
     :param spec: ``task`` (+ ``task_kwargs``), or both ``expert_data`` and ``imperfect_data`` (Minari ids, paths)
     :param seed: the run's seed; it chooses the task's episodes unless ``task_kwargs`` sets ``seed``
@@ -107,7 +108,15 @@ def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Any]
             f"No data for {env_id}: give task: (e.g. M3, or --task M3) or both expert_data: and imperfect_data: "
             "(Minari dataset ids) in the config, or -params expert_data:\"'<id>'\" imperfect_data:\"'<id>'\"."
         )
-    return explicit
+    return {role: load_transitions(data) for role, data in explicit.items()}
+
+
+def data_summary(data: dict[str, Transitions]) -> dict[str, dict[str, Any]]:
+    """What a run trained on, per role: the content fingerprint, transitions and episodes (saved as ``data.yml``)."""
+    return {
+        role: {"fingerprint": part.fingerprint(), "transitions": len(part), "episodes": part.n_episodes}
+        for role, part in data.items()
+    }
 
 
 def score_reference(env_id: str, spec: dict[str, Any]) -> dict[str, Any]:
@@ -163,6 +172,7 @@ class OfflineExperimentManager(ExperimentManager):
     """rl_zoo3's ExperimentManager for offline imitation: data keys, no ``normalize:``, normalized-score evaluation."""
 
     data_spec: dict[str, Any]
+    data_summary: dict[str, dict[str, Any]]
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -196,8 +206,15 @@ class OfflineExperimentManager(ExperimentManager):
         if "normalize" in hyperparams:
             raise DataError(NORMALIZE_MESSAGE)
         self.data_spec = {key: hyperparams.pop(key) for key in DATA_KEYS if key in hyperparams}
-        hyperparams.update(resolve_data(self.env_name.gym_id, self.seed, self.data_spec))
+        data = resolve_data(self.env_name.gym_id, self.seed, self.data_spec)
+        self.data_summary = data_summary(data)
+        hyperparams.update(data)
         return super()._preprocess_hyperparams(hyperparams)
+
+    def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
+        super()._save_config(saved_hyperparams)
+        with open(os.path.join(self.params_path, "data.yml"), "w") as f:
+            yaml.safe_dump(self.data_summary, f)
 
     def normalize_returns(self, returns: np.ndarray) -> np.ndarray:
         """Episode returns (E,) -> normalized scores (E,), with this run's reference returns."""

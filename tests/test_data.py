@@ -186,3 +186,12 @@ def test_transition_buffer_samples_on_device_with_the_global_seed():
     assert first.observations.shape == (5, 2) and first.observations.dtype == th.float32
     assert th.equal(first.observations, second.observations)
     assert buffer.sample_initial(4).shape == (4, 2)
+
+
+def test_fingerprint_tells_regenerated_data_apart_and_ignores_source_labels(pendulum_datasets):
+    data = load_transitions(pendulum_datasets["expert"])
+    again = load_transitions(pendulum_datasets["expert"])
+    assert len(data.fingerprint()) == 16 and data.fingerprint() == again.fingerprint()
+    assert data.with_source(SOURCE_EXPERT).fingerprint() == data.fingerprint()
+    again.actions[3, 0] = np.nextafter(again.actions[3, 0], np.float32(np.inf))  # one float's last bit
+    assert again.fingerprint() != data.fingerprint()

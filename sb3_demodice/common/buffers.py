@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
@@ -97,6 +98,20 @@ class Transitions:
                 raise DataError(
                     f"'{name}' holds {int(bad.sum())} NaN/inf values (first at row {row}): drop or repair those transitions."
                 )
+
+    def fingerprint(self) -> str:
+        """A content hash of the data (16 hex digits): equal exactly when every array but ``source`` is bit-equal.
+
+        It tells two generations of a dataset apart (e.g. a ``collect`` rerun on another machine), which ids and
+        summary statistics can not; the ``source`` labels are diagnostics and left out.
+        """
+        digest = hashlib.sha256()
+        for f in fields(self):
+            if f.name != "source":
+                value = np.ascontiguousarray(getattr(self, f.name))
+                digest.update(f"{f.name}:{value.dtype.str}:{value.shape}|".encode())
+                digest.update(value.tobytes())
+        return digest.hexdigest()[:16]
 
     def concatenate(self, other: Transitions) -> Transitions:
         """Both containers as one, episode ids of ``other`` shifted past ours. Shapes must agree."""
