@@ -153,8 +153,15 @@ def plot_curves(results: list[dict[str, Any]], out: str | Path, title: str | Non
     return out
 
 
+#: Marks a table cell with a run that records its data's fingerprint (see :func:`table_note`).
+FINGERPRINTED = "†"
+
+
 def table(results: list[dict[str, Any]]) -> str:
-    """Markdown tables of final normalized scores, one per env: a row per label, a column per task, mean +- s.e. (n)."""
+    """Markdown tables of final normalized scores, one per env: a row per label, a column per task, mean +- s.e. (n).
+
+    A cell is marked :data:`FINGERPRINTED` where any of its runs records the fingerprint of its data (``data``).
+    """
     panels = group(results)
     blocks = []
     for env in dict.fromkeys(env for env, _ in panels):
@@ -168,7 +175,8 @@ def table(results: list[dict[str, Any]]) -> str:
                 runs = runs_by_label.get(label, [])
                 if runs:
                     mean, se = mean_se(np.array([[run["final_normalized_score"]] for run in runs]))
-                    cells.append(f"{mean[0]:.1f} ± {se[0]:.1f} (n={len(runs)})")
+                    mark = FINGERPRINTED if any(run.get("data") for run in runs) else ""
+                    cells.append(f"{mean[0]:.1f} ± {se[0]:.1f} (n={len(runs)}){mark}")
                 else:
                     cells.append("-")
             lines.append("| " + " | ".join(cells) + " |")
@@ -179,4 +187,10 @@ def table(results: list[dict[str, Any]]) -> str:
 def table_note(results: list[dict[str, Any]], last_k: int = LAST_K) -> str:
     """The line under a :func:`table`: how many evaluations each final score averages (``last_k`` where unrecorded)."""
     counts = sorted({result.get("last_k", last_k) for result in results})
-    return f"Final normalized score: mean of the last {'/'.join(map(str, counts))} evaluations; mean ± s.e. over seeds."
+    note = f"Final normalized score: mean of the last {'/'.join(map(str, counts))} evaluations; mean ± s.e. over seeds."
+    if any(result.get("data") for result in results):
+        note += (
+            f" {FINGERPRINTED}: runs that record the content fingerprint of their data (`data` in the JSON); runs of "
+            "unmarked cells predate that record."
+        )
+    return note

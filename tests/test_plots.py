@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from sb3_demodice.cli import main
-from sb3_demodice.plots import curve, curves_figure, load_results, table
+from sb3_demodice.plots import curve, curves_figure, load_results, table, table_note
 
 
 def fake_result(label: str, task: str, seed: int, final: float) -> dict[str, object]:
@@ -111,3 +111,13 @@ def test_the_title_stays_above_every_panel_of_a_many_row_figure(results_dir: Pat
     plt.close(fig)
     assert rows >= 3
     assert title_bottom >= max(panel_tops)
+
+
+def test_cells_with_fingerprinted_runs_are_marked_and_explained(results_dir: Path) -> None:
+    results = load_results([results_dir])
+    assert "†" not in table(results) and "†" not in table_note(results)
+    marked = [{**r, "data": {"expert_data": {"fingerprint": "0" * 16}}} if r["task"] == "M3" and r["seed"] == 0 else r
+              for r in results]  # fmt: skip
+    lines = table(marked).splitlines()
+    assert lines[2] == "| bc@beta=0 | 32.0 ± 1.2 (n=3) | 22.0 ± 1.2 (n=3)† |"
+    assert "†: runs that record the content fingerprint" in table_note(marked)
