@@ -66,18 +66,14 @@ def missing_data(env: str, task: str) -> list[str]:
     return [dataset for dataset in (dataset_id(env, "expert"), dataset_id(env, kind)) if not dataset_exists(dataset)]
 
 
-def build_grid(args: argparse.Namespace, local_only: bool = True) -> list[RunSpec]:
-    """The runs asked for; ``local_only``: only those whose datasets are stored here (else the grid as defined, for
-    counting progress on a machine that lacks some datasets). Cells in :data:`NO_DATA` are never in it."""
+def build_grid(args: argparse.Namespace) -> list[RunSpec]:
+    """The runs asked for, the grid as defined: cells whose datasets are not stored here are in it (see
+    :func:`stored_locally`), those in :data:`NO_DATA` are not."""
     runs = []
     for env in args.envs.split(","):
         for task in args.tasks.split(","):
             if (env, task) in NO_DATA:
                 print(f"note: {env} {task} is not in the grid: {NO_DATA[env, task]}.")
-                continue
-            missing = missing_data(env, task) if local_only else []
-            if missing:
-                print(f"note: {env} {task} skipped: {', '.join(missing)} not stored locally (`sb3-demodice collect {env}`).")
                 continue
             for algo in args.algos.split(","):
                 base = algo.split("@")[0]
@@ -89,6 +85,15 @@ def build_grid(args: argparse.Namespace, local_only: bool = True) -> list[RunSpe
                         )
                     )  # fmt: skip
     return runs
+
+
+def stored_locally(grid: list[RunSpec]) -> list[RunSpec]:
+    """The runs of ``grid`` whose datasets this machine holds; a note for each (env, task) left out."""
+    missing = {cell: missing_data(*cell) for cell in dict.fromkeys((spec.env, spec.task) for spec in grid)}
+    for (env, task), datasets in missing.items():
+        if datasets:
+            print(f"note: {env} {task} skipped: {', '.join(datasets)} not stored locally (`sb3-demodice collect {env}`).")
+    return [spec for spec in grid if not missing[spec.env, spec.task]]
 
 
 def measured_rates(results_dir: Path) -> dict[str, float]:
@@ -201,16 +206,17 @@ def main() -> None:
         print(f"rescored {len(changed)} results: {', '.join(changed) or 'none changed'}")
         if not args.table:
             return
+    grid = build_grid(args)
     if args.table:
-        write_table(args.results_dir, build_grid(args, local_only=False) if whole else None)
+        write_table(args.results_dir, grid if whole else None)
         return
-    sweep = Sweep(build_grid(args), args.results_dir, args.log_folder)
+    sweep = Sweep(stored_locally(grid), args.results_dir, args.log_folder)
     if args.dry_run:
         dry_run(sweep, args.workers)
         return
     written = run_sweep(sweep, workers=args.workers)
     print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
-    write_table(args.results_dir, build_grid(args, local_only=False) if whole else None)
+    write_table(args.results_dir, grid if whole else None)
 
 
 if __name__ == "__main__":

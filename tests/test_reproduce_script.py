@@ -83,8 +83,7 @@ def test_every_grid_env_has_its_own_entries(reproduce) -> None:
 
 def test_progress_counts_the_whole_grid_even_without_local_data(reproduce, monkeypatch) -> None:
     monkeypatch.setattr(reproduce, "dataset_exists", lambda dataset: False)  # a machine with no datasets
-    args = reproduce.make_parser().parse_args([])
-    assert reproduce.build_grid(args) == []
-    grid = reproduce.build_grid(args, local_only=False)
+    grid = reproduce.build_grid(reproduce.make_parser().parse_args([]))
+    assert reproduce.stored_locally(grid) == []
     assert len(grid) == (5 * 4 - 1) * 9 * 3  # every env x task but Pendulum-v1 RB, 9 algorithms, 3 seeds
     assert not any(spec.env == "Pendulum-v1" and spec.task == "RB" for spec in grid)
