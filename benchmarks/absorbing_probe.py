@@ -33,10 +33,12 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_demodice import DemoDICE, zoo
-from sb3_demodice.common.buffers import SOURCE_EXPERT, TransitionBatch
+from sb3_demodice import DemoDICE
+from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.demodice.demodice import advantage
+from sb3_demodice.zoo import experiment as zoo
 
 VARIANTS = {
     "normalized": {},

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from start_probe import saved_runs
 
-from sb3_demodice import zoo
 from sb3_demodice.data.experts import ALGORITHMS
+from sb3_demodice.zoo import experiment as zoo
 
 RESULTS = Path(__file__).parent / "results" / "gain_probe.json"
 

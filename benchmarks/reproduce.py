@@ -8,9 +8,9 @@ grid (RB needs ``<env>/replay-v0``, which the scripted Pendulum-v1 expert has no
 outer iteration (``--eval-freq`` K * L from its config, as bcnd.yml says), every other algorithm every
 ``--eval-freq`` steps.
 
-The runs are a :mod:`sb3_demodice.sweep` sweep: one JSON per run under benchmarks/results/reproduce/, finished runs
+The runs are a :mod:`sb3_demodice.zoo.sweep` sweep: one JSON per run under benchmarks/results/reproduce/, finished runs
 skipped, so the script resumes where it stopped. ``--table`` rebuilds table.md and curves.png from the JSON
-(:mod:`sb3_demodice.plots`) and, from the default results folder, rewrites the generated block (between the
+(:mod:`sb3_demodice.zoo.plots`) and, from the default results folder, rewrites the generated block (between the
 ``reproduce-table`` markers) of README.md and docs/results.md, so no score there is typed by hand.
 
     python benchmarks/reproduce.py --dry-run                      # grid size and estimated time
@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_demodice import zoo
 from sb3_demodice.data.storage import dataset_exists, dataset_id
 from sb3_demodice.data.tasks import TASKS
-from sb3_demodice.sweep import RunSpec, Sweep, parse_seeds, run_sweep
+from sb3_demodice.zoo import experiment as zoo
+from sb3_demodice.zoo.sweep import RunSpec, Sweep, parse_seeds, run_sweep
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results" / "reproduce"
@@ -129,7 +129,7 @@ def dry_run(sweep: Sweep, workers: int) -> None:
 
 def rescore(results_dir: Path) -> list[str]:
     """Recompute every result's normalized scores from its episode returns with the references of the data it
-    trained on (:func:`sb3_demodice.zoo.score_reference` on its config); rewrite the files that change.
+    trained on (:func:`sb3_demodice.zoo.experiment.score_reference` on its config); rewrite the files that change.
 
     For results scored before that rule (the paper's envs were scored against D4RL's constants even on local
     data). Each rewritten file records its ``reference_returns`` (random, expert) and ``rescored: true``.
@@ -164,7 +164,7 @@ def replace_marked(path: Path, block: str) -> bool:
 
 def write_table(results_dir: Path, grid: list[RunSpec] | None = None) -> None:
     """table.md and curves.png in ``results_dir``; for the default folder, also the marked blocks of MARKED."""
-    from sb3_demodice.plots import load_results, plot_curves, table, table_note
+    from sb3_demodice.zoo.plots import load_results, plot_curves, table, table_note
 
     results = load_results([results_dir])
     figure = plot_curves(results, results_dir / "curves.png", "sb3-demodice on the local suite (zoo_configs budgets)")

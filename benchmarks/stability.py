@@ -27,8 +27,8 @@ import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_demodice import DemoDICE, NonFiniteError
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT
 from sb3_demodice.data.scripted import pendulum_swing_up
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -20,8 +20,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from sb3_demodice import zoo
 from sb3_demodice.data.tasks import normalized_score
+from sb3_demodice.zoo import experiment as zoo
 
 RESULTS = Path(__file__).parent / "results" / "start_probe.json"
 

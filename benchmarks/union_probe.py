@@ -22,9 +22,10 @@ import numpy as np
 import torch as th
 from absorbing_probe import grid_kwargs, mean_return
 
-from sb3_demodice import BC, zoo
-from sb3_demodice.common.buffers import SOURCE_NON_EXPERT
+from sb3_demodice import BC
 from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.data.transitions import SOURCE_NON_EXPERT
+from sb3_demodice.zoo import experiment as zoo
 
 RESULTS = Path(__file__).parent / "results" / "union_probe.json"
 

@@ -39,9 +39,10 @@ import yaml
 from absorbing_probe import grid_kwargs, mean_return, steps_in_episode, union_weights
 from stable_baselines3.common.distributions import TanhBijector
 
-from sb3_demodice import DemoDICE, zoo
-from sb3_demodice.common.buffers import SOURCE_EXPERT
+from sb3_demodice import DemoDICE
 from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.data.transitions import SOURCE_EXPERT
+from sb3_demodice.zoo import experiment as zoo
 
 RESULTS = Path(__file__).parent / "results" / "weights_probe.json"
 STEPS_IN_EPISODE = (0, 1, 2, 5, 20, 100)

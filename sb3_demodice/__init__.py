@@ -2,9 +2,9 @@
 
 from sb3_demodice.bc import BC
 from sb3_demodice.bcnd import BCND
-from sb3_demodice.common.buffers import DataError, Transitions
 from sb3_demodice.common.offline_algorithm import NonFiniteError, OfflineAlgorithm
 from sb3_demodice.data.loader import load_transitions
+from sb3_demodice.data.transitions import DataError, Transitions
 from sb3_demodice.demodice import DemoDICE
 from sb3_demodice.iswbc import ISWBC
 from sb3_demodice.valuedice import ValueDICE

@@ -7,8 +7,8 @@ import shlex
 import sys
 from collections.abc import Callable, Sequence
 
-from sb3_demodice.common.buffers import DataError
-from sb3_demodice.zoo_commands import SUBCOMMANDS as ZOO_SUBCOMMANDS
+from sb3_demodice.data.transitions import DataError
+from sb3_demodice.zoo.commands import SUBCOMMANDS as ZOO_SUBCOMMANDS
 
 
 def add_collect(subparsers: argparse._SubParsersAction) -> None:

@@ -11,13 +11,13 @@ import pytest
 from stable_baselines3 import SAC
 
 from sb3_demodice.cli import main
-from sb3_demodice.common.buffers import DataError
 from sb3_demodice.data.collect import collect
 from sb3_demodice.data.experts import TransitionRecorder, save_checkpoint, train_expert
 from sb3_demodice.data.minari import minari_transitions
 from sb3_demodice.data.rollouts import episode_returns, rollout_batched, rollout_episodes, scripted_policy
 from sb3_demodice.data.scripted import pendulum_swing_up
 from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, datasets_root, env_name, write_dataset
+from sb3_demodice.data.transitions import DataError
 
 TINY = {"n_expert": 3, "n_random": 4, "n_medium": 2, "progress_bar": False}
 

@@ -11,9 +11,10 @@ import pytest
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_demodice import DataError, load_transitions
-from sb3_demodice.common.buffers import SOURCE_EXPERT, TransitionBuffer, Transitions, add_absorbing_states
+from sb3_demodice.common.buffers import TransitionBuffer
 from sb3_demodice.data import minari as minari_data
 from sb3_demodice.data.loader import from_arrays
+from sb3_demodice.data.transitions import SOURCE_EXPERT, Transitions, add_absorbing_states
 
 
 def test_minari_next_observations_come_from_the_following_step(pendulum_datasets):

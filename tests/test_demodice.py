@@ -22,7 +22,7 @@ from scipy.optimize import minimize
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_demodice import DemoDICE, NonFiniteError
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, TransitionBatch
+from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
     discriminator_loss,
     discriminator_objective,
@@ -31,6 +31,7 @@ from sb3_demodice.common.losses import (
     interpolate,
 )
 from sb3_demodice.data.loader import load_transitions
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT
 from sb3_demodice.demodice.demodice import (
     absorbing_log_ratio,
     actor_loss,

@@ -8,7 +8,7 @@ import torch as th
 
 from sb3_demodice.bc import BC
 from sb3_demodice.bc.bc import bc_beta_loss
-from sb3_demodice.common.buffers import SOURCE_EXPERT
+from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.iswbc import ISWBC
 from sb3_demodice.iswbc.iswbc import importance_weights
 

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from sb3_demodice.cli import main
-from sb3_demodice.plots import curve, curves_figure, load_results, table, table_note
+from sb3_demodice.zoo.plots import curve, curves_figure, load_results, table, table_note
 
 
 def fake_result(label: str, task: str, seed: int, final: float) -> dict[str, object]:

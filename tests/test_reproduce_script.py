@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from sb3_demodice import zoo
 from sb3_demodice.data.collect import ENV_DEFAULTS
+from sb3_demodice.zoo import experiment as zoo
 
 ROOT = Path(__file__).resolve().parents[1]
 

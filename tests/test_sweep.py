@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("rl_zoo3")
 
-from sb3_demodice.sweep import RunSpec, Sweep, grid, parse_seeds, run_sweep
+from sb3_demodice.zoo.sweep import RunSpec, Sweep, grid, parse_seeds, run_sweep
 
 
 def tiny_grid(ids: dict[str, str], seeds: list[int], algos: tuple[str, ...] = ("bc@beta=1",)) -> list[RunSpec]:

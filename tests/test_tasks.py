@@ -8,13 +8,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, DataError, Transitions
 from sb3_demodice.data import embedded
 from sb3_demodice.data.collect import collect
 from sb3_demodice.data.minari import minari_transitions
 from sb3_demodice.data.rollouts import rollout_episodes
 from sb3_demodice.data.storage import write_dataset
 from sb3_demodice.data.tasks import D4RL_REF_SCORES, TASKS, make_task, normalized_score, reference_scores
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, DataError, Transitions
 
 SMALL = {"n_imperfect_expert": 4, "n_non_expert": 3}
 

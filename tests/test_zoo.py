@@ -106,11 +106,11 @@ def test_missing_data_keys_say_what_to_add(tmp_path: Path, capsys: pytest.Captur
 
 
 def test_missing_zoo_extra_exits_with_the_install_line(monkeypatch: pytest.MonkeyPatch) -> None:
-    import sb3_demodice
+    import sb3_demodice.zoo
 
     monkeypatch.setitem(sys.modules, "rl_zoo3", None)  # what an environment without rl_zoo3 sees
-    monkeypatch.delitem(sys.modules, "sb3_demodice.zoo")
-    monkeypatch.delattr(sb3_demodice, "zoo")
+    monkeypatch.delitem(sys.modules, "sb3_demodice.zoo.experiment", raising=False)
+    monkeypatch.delattr(sb3_demodice.zoo, "experiment", raising=False)
     with pytest.raises(SystemExit) as exit_:
         main(["train", "--algo", "bc", "--env", "Pendulum-v1"])
     # a string status: printed to stderr, exit status 1
@@ -145,7 +145,7 @@ def test_two_tune_workers_fill_one_study(tmp_path: Path, pendulum_datasets: dict
 
 
 def test_score_reference_follows_the_task_data() -> None:
-    from sb3_demodice.zoo import score_reference
+    from sb3_demodice.zoo.experiment import score_reference
 
     assert score_reference("Pendulum-v1", {"task": "M3", "task_kwargs": {"embedded": True}}) == {
         "env_or_dataset": "Pendulum-v1",

@@ -18,10 +18,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_demodice.bcnd.policies import BCNDPolicy, GaussianPolicy, MlpPolicy
-from sb3_demodice.common.buffers import Transitions
 from sb3_demodice.common.losses import weighted_log_likelihood
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.data.loader import DataSource
+from sb3_demodice.data.transitions import Transitions
 
 SelfBCND = TypeVar("SelfBCND", bound="BCND")
 

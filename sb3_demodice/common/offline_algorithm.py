@@ -16,16 +16,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
-from sb3_demodice.common.buffers import (
-    SOURCE_EXPERT,
-    SOURCE_UNKNOWN,
-    DataError,
-    TransitionBuffer,
-    Transitions,
-    add_absorbing_states,
-)
+from sb3_demodice.common.buffers import TransitionBuffer
 from sb3_demodice.common.policies import ACTION_EPS, OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions, add_absorbing_states
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 

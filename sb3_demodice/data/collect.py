@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_demodice.common.buffers import DataError
 from sb3_demodice.data.experts import ALGORITHMS, TrainedExpert, episodes_from_recording, load_model, train_expert
 from sb3_demodice.data.rollouts import (
     BatchPolicyFn,
@@ -25,6 +24,7 @@ from sb3_demodice.data.rollouts import (
     scripted_policy,
 )
 from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, stored_returns, write_dataset
+from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer

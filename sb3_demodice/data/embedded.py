@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_demodice.common.buffers import SOURCE_UNKNOWN, DataError, Transitions
 from sb3_demodice.data.minari import load_minari_dataset
+from sb3_demodice.data.transitions import SOURCE_UNKNOWN, DataError, Transitions
 
 #: Where the package's own datasets live: ``EMBEDDED_DIR / <env name> / <kind>.npz``.
 EMBEDDED_DIR = Path(__file__).resolve().parent.parent / "embedded"

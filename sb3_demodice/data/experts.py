@@ -12,7 +12,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_demodice.common.buffers import DataError
+from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer

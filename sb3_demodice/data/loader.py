@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_demodice.common.buffers import SOURCE_UNKNOWN, DataError, Transitions, concatenate
 from sb3_demodice.data.minari import minari_transitions
+from sb3_demodice.data.transitions import SOURCE_UNKNOWN, DataError, Transitions, concatenate
 
 #: Everything ``expert_data`` / ``imperfect_data`` accept.
 DataSource = str | Path | Transitions | ReplayBuffer | Mapping[str, Any] | Sequence[Any]

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from gymnasium import spaces
 
-from sb3_demodice.common.buffers import SOURCE_UNKNOWN, DataError, Transitions
+from sb3_demodice.data.transitions import SOURCE_UNKNOWN, DataError, Transitions
 
 if TYPE_CHECKING:
     from minari import MinariDataset

@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_demodice.common.buffers import DataError
 from sb3_demodice.data.scripted import lunar_lander_heuristic, pendulum_swing_up
+from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer

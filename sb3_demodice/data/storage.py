@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_demodice.common.buffers import DataError
 from sb3_demodice.data.minari import minari_transitions
+from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
     from minari import MinariDataset

@@ -18,10 +18,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, DataError, Transitions, concatenate
 from sb3_demodice.data.embedded import embedded_metadata, load_embedded
 from sb3_demodice.data.minari import load_minari_dataset, minari_transitions
 from sb3_demodice.data.storage import check_env, dataset_id, env_name
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, DataError, Transitions, concatenate
 
 if TYPE_CHECKING:
     from minari import MinariDataset

@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_demodice.common.buffers import SOURCE_EXPERT, SOURCE_NON_EXPERT, TransitionBatch, is_absorbing
+from sb3_demodice.common.buffers import TransitionBatch, is_absorbing
 from sb3_demodice.common.losses import (
     DiscriminatorTerms,
     discriminator_accuracy,
@@ -25,6 +25,7 @@ from sb3_demodice.common.losses import (
 )
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.data.loader import DataSource
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT
 from sb3_demodice.demodice.policies import DemoDICEPolicy, MlpPolicy
 
 

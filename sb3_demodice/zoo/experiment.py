@@ -38,11 +38,11 @@ import rl_zoo3.train  # noqa: E402
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
-from sb3_demodice.common.buffers import DataError, Transitions  # noqa: E402
 from sb3_demodice.data.loader import load_transitions  # noqa: E402
 from sb3_demodice.data.storage import dataset_id  # noqa: E402
 from sb3_demodice.data.tasks import make_task, normalized_score  # noqa: E402
-from sb3_demodice.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
+from sb3_demodice.data.transitions import DataError, Transitions  # noqa: E402
+from sb3_demodice.zoo.tuning import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
 
 #: ``--algo`` names -> "module:class".
 ALGORITHMS: dict[str, str] = {

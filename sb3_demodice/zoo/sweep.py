@@ -46,7 +46,7 @@ class RunSpec:
     :param eval_freq: evaluate every this many steps
     :param eval_episodes: episodes per evaluation
     :param params: ``key:value`` overrides for every algorithm, as rl-zoo's ``-params``
-    :param conf_dir: folder of ``<algo>.yml`` (None: :func:`sb3_demodice.zoo.default_config`)
+    :param conf_dir: folder of ``<algo>.yml`` (None: :func:`sb3_demodice.zoo.experiment.default_config`)
     """
 
     algo: str
@@ -79,7 +79,7 @@ class RunSpec:
 
     def zoo_argv(self, log_folder: Path) -> list[str]:
         """The rl_zoo3 ``train`` arguments of this run."""
-        from sb3_demodice import zoo
+        from sb3_demodice.zoo import experiment as zoo
 
         conf = None if self.conf_dir is None else str(Path(self.conf_dir) / f"{self.base_algo}.yml")
         params = [*self.params, *(f"{key}:{value!r}" for key, value in self.overrides.items())]
@@ -206,7 +206,7 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
     """Train one run through the zoo (its output goes to ``<log folder>/<run name>.log``) and return its result."""
     import torch as th
 
-    from sb3_demodice import zoo
+    from sb3_demodice.zoo import experiment as zoo
 
     th.set_num_threads(1)
     folder = Path(log_folder) / spec.task / spec.algo

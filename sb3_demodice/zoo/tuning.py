@@ -1,4 +1,4 @@
-"""Optuna search spaces of each algorithm, in rl_zoo3's sampler signature (registered by :mod:`sb3_demodice.zoo`).
+"""Optuna search spaces of each algorithm, in rl_zoo3's sampler signature (registered by :mod:`sb3_demodice.zoo.experiment`).
 
 Each sampler returns constructor keyword arguments; the names of the sampled parameters are those keywords, so
 the converter (used by rl_zoo3's ``--trial-id`` to reload a trial's parameters) is the identity. Network sizes are

@@ -32,7 +32,7 @@ def _data_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _zoo_argv(args: argparse.Namespace, *flags: str) -> list[str]:
-    from sb3_demodice import zoo
+    from sb3_demodice.zoo import experiment as zoo
 
     extra = ["--env", args.env, *flags, *args.extra_args]
     return zoo.zoo_train_argv(args.algo, args.task, args.conf_file, args.hyperparams, extra)
@@ -50,7 +50,7 @@ def _guard(run: Callable[[argparse.Namespace], None]) -> Callable[[argparse.Name
 
 @_guard
 def run_train(args: argparse.Namespace) -> None:
-    from sb3_demodice import zoo
+    from sb3_demodice.zoo import experiment as zoo
 
     for run_dir in zoo.train(_zoo_argv(args)):
         print(f"run folder: {run_dir}")
@@ -58,14 +58,14 @@ def run_train(args: argparse.Namespace) -> None:
 
 @_guard
 def run_tune(args: argparse.Namespace) -> None:
-    from sb3_demodice import zoo
+    from sb3_demodice.zoo import experiment as zoo
 
     zoo.train(_zoo_argv(args, "-optimize", "--no-optim-plots"))
 
 
 @_guard
 def run_enjoy(args: argparse.Namespace) -> None:
-    from sb3_demodice import zoo
+    from sb3_demodice.zoo import experiment as zoo
 
     zoo.enjoy(["--algo", args.algo, "--env", args.env, "-f", "logs", *args.extra_args])
 
@@ -98,7 +98,7 @@ def add_tune(subparsers: argparse._SubParsersAction) -> None:
 
 @_guard
 def run_sweep(args: argparse.Namespace) -> None:
-    from sb3_demodice.sweep import Sweep, grid, parse_seeds, run_sweep
+    from sb3_demodice.zoo.sweep import Sweep, grid, parse_seeds, run_sweep
 
     runs = grid(
         args.algos.split(","), args.envs.split(","), args.tasks.split(","), parse_seeds(args.seeds),
@@ -133,7 +133,7 @@ def add_sweep(subparsers: argparse._SubParsersAction) -> None:
 
 @_guard
 def run_plot(args: argparse.Namespace) -> None:
-    from sb3_demodice.plots import load_results, plot_curves, table, table_note
+    from sb3_demodice.zoo.plots import load_results, plot_curves, table, table_note
 
     results = load_results(args.paths, args.last_k)
     print(f"figure: {plot_curves(results, args.output, args.title)}")

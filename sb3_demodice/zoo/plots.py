@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sb3_demodice.common.extras import require
-from sb3_demodice.sweep import LAST_K, run_result
+from sb3_demodice.zoo.sweep import LAST_K, run_result
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
