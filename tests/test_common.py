@@ -203,3 +203,66 @@ def test_adam_is_fused_by_default_and_optimizer_kwargs_override_it(algo, pendulu
     plain = make(cls, kwargs, pendulum_datasets, policy_kwargs={"net_arch": [32], "optimizer_kwargs": {}})
     for name in plain._optimizer_names:
         assert not getattr(plain, f"{name}_optimizer").defaults["fused"]
+
+
+def test_policy_save_then_policy_class_load_predicts_identically(algo, pendulum_datasets, tmp_path):
+    model = make(*algo, pendulum_datasets)
+    model.learn(20)
+    model.policy.save(tmp_path / "policy.pth")
+    loaded = type(model.policy).load(tmp_path / "policy.pth")
+    assert type(loaded) is type(model.policy)
+    obs = np.random.default_rng(0).normal(size=(16, 3)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    th.testing.assert_close(loaded.obs_std, model.policy.obs_std)
+
+
+def test_traced_policy_runs_at_any_batch_size(algo, pendulum_datasets):
+    model = make(*algo, pendulum_datasets)
+    model.policy.set_training_mode(False)
+
+    class Deterministic(th.nn.Module):
+        def __init__(self, policy: th.nn.Module) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, obs: th.Tensor) -> th.Tensor:
+            return self.policy(obs, deterministic=True)
+
+    traced = th.jit.trace(Deterministic(model.policy), th.zeros(4, 3))
+    obs = th.randn(7, 3)
+    th.testing.assert_close(traced(obs), model.policy(obs, deterministic=True))
+
+
+class _DictObservation(gym.ObservationWrapper):
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = gym.spaces.Dict({"state": env.observation_space})
+
+    def observation(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {"state": obs}
+
+
+class _ImageObservation(gym.ObservationWrapper):
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((8, 8, 3), np.uint8)
+
+
+def test_dict_and_image_observations_and_vecnormalize_are_refused_with_the_fix(pendulum_datasets):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    data = (pendulum_datasets["expert"], pendulum_datasets["random"])
+    with pytest.raises(ValueError, match="FlattenObservation"):
+        BC("MlpPolicy", _DictObservation(gym.make("Pendulum-v1")), *data)
+    with pytest.raises(ValueError, match="Image observations are not supported"):
+        BC("MlpPolicy", _ImageObservation(gym.make("Pendulum-v1")), *data)
+    with pytest.raises(ValueError, match="normalised twice"):
+        BC("MlpPolicy", VecNormalize(make_vec_env("Pendulum-v1")), *data)
+    model = BC("MlpPolicy", "Pendulum-v1", *data, **SMALL)
+    with pytest.raises(ValueError, match="normalised twice"):
+        model.set_env(VecNormalize(make_vec_env("Pendulum-v1")))
+    model.set_env(VecNormalize(make_vec_env("Pendulum-v1"), norm_obs=False))  # reward normalisation alone is harmless

@@ -52,6 +52,18 @@ def test_minari_cache_makes_the_second_load_skip_hdf5(pendulum_datasets, monkeyp
         load_transitions(pendulum_datasets["expert"], episode_indices=[0, 3])
 
 
+def test_cache_follows_the_override_then_the_datasets_folder(monkeypatch, tmp_path):
+    monkeypatch.setenv("SB3_DEMODICE_CACHE", str(tmp_path / "override"))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    assert minari_data.cache_dir() == tmp_path / "override"
+    monkeypatch.delenv("SB3_DEMODICE_CACHE")
+    assert minari_data.cache_dir() == tmp_path / "datasets" / ".sb3-demodice-cache"
+    (tmp_path / "datasets" / ".sb3-demodice-cache").mkdir(parents=True)
+    assert minari.list_local_datasets() == {}  # hidden: Minari does not take it for a dataset namespace
+    monkeypatch.delenv("MINARI_DATASETS_PATH")
+    assert minari_data.cache_dir().parts[-2:] == (".cache", "sb3-demodice")
+
+
 def test_minari_terminations_and_truncations_kept_apart(minari_root):
     from sb3_demodice.data.rollouts import rollout_episodes
     from sb3_demodice.data.storage import write_dataset

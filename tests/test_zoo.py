@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 import subprocess
 import sys
@@ -159,3 +160,15 @@ def test_score_reference_follows_the_task_data() -> None:
     assert score_reference("Hopper-v5", {"expert_data": "mujoco/hopper/expert-v0"}) == {
         "env_or_dataset": "mujoco/hopper/expert-v0"
     }
+
+
+def test_rl_zoo_plot_commands_import_with_the_extras() -> None:
+    import configparser
+
+    extras = configparser.ConfigParser()
+    extras.read(Path(__file__).resolve().parents[1] / "setup.cfg")
+    for extra in ("zoo", "plots"):
+        assert "seaborn" in extras["options.extras_require"][extra].split()
+    # rl_zoo3's plot modules import seaborn, scipy and pandas at the top
+    for module in ("all_plots", "plot_train", "plot_from_file"):
+        importlib.import_module(f"rl_zoo3.plots.{module}")

@@ -7,16 +7,20 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_demodice.common.buffers import TransitionBuffer
+from sb3_demodice.common.model_files import check_model_zip
 from sb3_demodice.common.policies import ACTION_EPS, OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
 from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions, add_absorbing_states
@@ -24,6 +28,20 @@ from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataErr
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 NORMALIZE_CHOICES = ("imperfect", "expert", "union", None)
+
+
+def check_observation_space(space: spaces.Space) -> None:
+    """Refuse observation spaces the MLP policies cannot take, naming the fix: Dict spaces and images."""
+    if isinstance(space, spaces.Dict):
+        raise ValueError(
+            f"Dict observation spaces are not supported (there is no MultiInputPolicy here), got {space}: wrap the env in "
+            "gymnasium.wrappers.FlattenObservation and record or flatten the data the same way (gymnasium.spaces.flatten)."
+        )
+    if isinstance(space, spaces.Box) and is_image_space(space, check_channels=False):
+        raise ValueError(
+            f"Image observations are not supported, got {space}: the policies are MLPs and would flatten the pixels. "
+            "Use the env's state observations, or encode each image into a flat feature vector with a wrapper first."
+        )
 
 
 class NonFiniteError(RuntimeError):
@@ -98,6 +116,20 @@ class OfflineAlgorithm(BaseAlgorithm):
                 raise ValueError(f"{type(self).__name__} needs expert_data and imperfect_data (Minari ids, arrays, ...).")
 
     # ------------------------------------------------------------------ data
+
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        """SB3's wrapping (constructor, ``set_env``, ``load``), after refusing what the policies cannot take."""
+        check_observation_space(env.observation_space)
+        vec_env = BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+        vec_normalize = unwrap_vec_normalize(vec_env)
+        if vec_normalize is not None and vec_normalize.norm_obs:
+            raise ValueError(
+                "The env is wrapped in VecNormalize(norm_obs=True), but the policy already normalises observations with "
+                "statistics of the data (normalize_observations=...), so observations would be normalised twice. Pass "
+                "the env without VecNormalize (or with VecNormalize(norm_obs=False))."
+            )
+        return vec_env
 
     def _check_spaces(self) -> None:
         if not isinstance(self.action_space, spaces.Box):
@@ -227,6 +259,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         **kwargs: Any,
     ) -> SelfOfflineAlgorithm:
         """Load a saved model; ``env`` (instance or id) is needed only to continue training, as are the datasets."""
+        if isinstance(path, str | Path):
+            path = check_model_zip(path)
         if isinstance(env, str):
             env = maybe_make_env(env, verbose=0)
         return super().load(  # type: ignore[return-value]

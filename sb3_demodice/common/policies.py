@@ -182,11 +182,15 @@ class OfflinePolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        # observations are never images here (refused at the env check), so SB3's image flag is not a parameter
+        data.pop("normalize_images", None)
         data.update(
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             absorbing=self.absorbing,
             state_dependent_std=self.state_dependent_std,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
 
@@ -198,10 +202,13 @@ class OfflinePolicy(BasePolicy):
         self.obs_std.copy_(std_t)
 
     def net_observation(self, obs: th.Tensor) -> th.Tensor:
-        """Raw observations (B, obs_dim) -> network observations (B, D): normalised, flag column 0 if absorbing."""
-        obs = (obs.reshape(len(obs), -1).float() - self.obs_mean) / self.obs_std
+        """Raw observations (B, *obs_shape) -> network observations (B, D): normalised, flag column 0 if absorbing.
+
+        No Python-side batch size, so a traced or exported policy runs at any batch size.
+        """
+        obs = (obs.flatten(start_dim=1).float() - self.obs_mean) / self.obs_std
         if self.absorbing:
-            obs = th.cat([obs, th.zeros(len(obs), 1, device=obs.device)], dim=1)
+            obs = th.cat([obs, th.zeros_like(obs[:, :1])], dim=1)
         return obs
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:

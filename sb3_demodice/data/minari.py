@@ -21,8 +21,13 @@ _CACHE_VERSION = 1
 
 
 def cache_dir() -> Path:
-    """Where flattened transitions are cached: ``$SB3_DEMODICE_CACHE`` or ``~/.cache/sb3-demodice``."""
-    return Path(os.environ.get("SB3_DEMODICE_CACHE", Path.home() / ".cache" / "sb3-demodice"))
+    """Where flattened transitions are cached: ``$SB3_DEMODICE_CACHE``; else beside the datasets they come from,
+    ``$MINARI_DATASETS_PATH/.sb3-demodice-cache`` (hidden, so Minari does not list it); else ``~/.cache/sb3-demodice``."""
+    if os.environ.get("SB3_DEMODICE_CACHE"):
+        return Path(os.environ["SB3_DEMODICE_CACHE"])
+    if os.environ.get("MINARI_DATASETS_PATH"):
+        return Path(os.environ["MINARI_DATASETS_PATH"]) / ".sb3-demodice-cache"
+    return Path.home() / ".cache" / "sb3-demodice"
 
 
 def load_minari_dataset(dataset_id: str) -> MinariDataset:
