@@ -61,7 +61,9 @@ def test_local_sweep_writes_results_and_resumes(tmp_path: Path, pendulum_dataset
     assert len(result["eval"]["normalized_scores"][0]) == 1
     assert result["final_normalized_score"] == pytest.approx(sum(result["eval"]["mean_normalized_score"]) / 2)
     assert {"torch", "rl_zoo3", "stable-baselines3"} <= set(result["versions"])
-    assert Path(result["run_dir"], "evaluations.npz").is_file()
+    # no machine paths: the run folder is stored relative to the log folder, no host name
+    assert not Path(result["run_dir"]).is_absolute() and "host" not in result
+    assert (sweep.log_folder / result["run_dir"] / "evaluations.npz").is_file()
     assert result["data"]["expert_data"]["episodes"] == 1 and result["data"]["imperfect_data"]["episodes"] == 14
     other = json.loads(written[1].read_text())["data"]
     assert other["imperfect_data"]["fingerprint"] != result["data"]["imperfect_data"]["fingerprint"]  # seeds pick episodes

@@ -44,7 +44,9 @@ def load_results(paths: Iterable[str | Path], last_k: int = LAST_K) -> list[dict
         for file in files:
             data = json.loads(file.read_text())
             if _is_result(data):
-                found.setdefault(str(Path(data.get("run_dir") or file).resolve()), data)
+                # stored results name their run folder relative to their log folder: those are keyed by file
+                run_dir = Path(data.get("run_dir") or file)
+                found.setdefault(str((run_dir if run_dir.is_absolute() else file).resolve()), data)
         runs = [] if path.is_file() else sorted(p.parent.resolve() for p in path.rglob("evaluations.npz"))
         for run_dir in runs:
             if str(run_dir) not in found:

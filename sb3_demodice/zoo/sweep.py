@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import json
-import os
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -131,11 +130,16 @@ class Sweep:
         return todo
 
     def write(self, result: dict[str, Any]) -> Path:
-        """Store one result atomically (a half-written file never counts as finished)."""
+        """Store one result atomically (a half-written file never counts as finished), without machine paths: the
+        run folder relative to the log folder, no host name."""
         self.results_dir.mkdir(parents=True, exist_ok=True)
         path = self.results_dir / f"{result['name']}.json"
+        stored = {key: value for key, value in result.items() if key != "host"}
+        run_dir = Path(result.get("run_dir", ""))
+        if run_dir.is_absolute() and run_dir.is_relative_to(self.log_folder):
+            stored["run_dir"] = str(run_dir.relative_to(self.log_folder))
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(result, indent=1, default=str))
+        tmp.write_text(json.dumps(stored, indent=1, default=str))
         tmp.replace(path)
         return path
 
@@ -217,7 +221,7 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
     result = run_result(run_dir, last_k)
     result.update(
         name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), versions=_versions(),
-        host=os.uname().nodename, seconds=time.perf_counter() - start,
+        seconds=time.perf_counter() - start,
     )  # fmt: skip
     return result
 
