@@ -1,0 +1,239 @@
+"""The paper's claim (Figure 1) at larger budgets: where every BC(beta) fails on M3, DemoDICE reaches the expert.
+
+The v2 grid, on the datasets ``sb3-demodice collect`` writes (sampled expert actions, gated experts):
+envs Pendulum-v1, InvertedPendulum-v5, InvertedDoublePendulum-v5, HalfCheetah-v5 (plus Hopper-v5 and Walker2d-v5
+where their datasets are stored) x tasks M1, M3 x DemoDICE, ISW-BC, BC(beta) for beta in {0, 0.5, 1}, and
+ValueDICE and BCND on M3 only; DemoDICE's two factors (its discriminator penalty and gamma) as variants on M3;
+seeds 0-4. Networks and hyperparameters: each env's zoo_configs entry ([64, 64], Table 1 but the actor's learning
+rate, 3e-4); ``--wide`` adds the paper's [256, 256] on HalfCheetah-v5 M3 and InvertedDoublePendulum-v5 M3.
+Budgets: 300k gradient steps on M3, 100k on M1, 1e6 for DemoDICE and BC(beta=0) on HalfCheetah-v5 M3, an
+evaluation (10 episodes) every 10k steps, so every run is also a budget study.
+
+The runs are a :mod:`sb3_demodice.zoo.sweep` sweep (one JSON per run under benchmarks/results/claim/, finished runs
+skipped: it resumes where it stopped).
+
+    python benchmarks/claim.py --plan                         # member-updates and hours, per algorithm
+    python benchmarks/claim.py --envs Pendulum-v1 --tasks M3  # a part of the grid (resumable)
+    python benchmarks/claim.py --table                        # claim.md + budget.png from the results
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_demodice.zoo.sweep import LAST_K, RunSpec, Sweep, parse_seeds, run_sweep
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results" / "claim"
+ENVS = ("Pendulum-v1", "InvertedPendulum-v5", "InvertedDoublePendulum-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
+BC_BETAS = (0, 0.5, 1)
+#: Gradient steps per task; an evaluation every EVAL_FREQ.
+BUDGET = {"M1": 100_000, "M3": 300_000}
+LONG_BUDGET = 1_000_000
+LONG_CELL = ("HalfCheetah-v5", "M3", ("demodice", "bc@beta=0"))
+EVAL_FREQ = 10_000
+#: The budgets of the claim table: a run's score at budget b is the mean of its last LAST_K evaluations up to b.
+CHECKPOINTS = (50_000, 100_000, 300_000, 1_000_000)
+WIDE_CELLS = (("HalfCheetah-v5", "M3"), ("InvertedDoublePendulum-v5", "M3"))
+WIDE = "policy_kwargs=dict(net_arch=[256, 256])"
+
+
+def horizon_gamma(env: str) -> float:
+    """gamma = 1 - 1/T for the env's time limit T (0.999 for 1000-step episodes, 0.995 for Pendulum-v1's 200)."""
+    steps = gym.spec(env).max_episode_steps
+    if not steps:
+        raise ValueError(f"{env} has no time limit: gamma = 1 - 1/T needs one.")
+    return round(1.0 - 1.0 / steps, 6)
+
+
+#: DemoDICE's factor variants on M3, by name: the ``@key=value`` overrides of each for an env.
+VARIANTS: dict[str, Callable[[str], str]] = {
+    "penalty=0.1": lambda env: "@discriminator_gradient_penalty=0.1",
+    "penalty=0": lambda env: "@discriminator_gradient_penalty=0.0",
+    "gamma=1-1/T": lambda env: f"@gamma={horizon_gamma(env)}",
+    "penalty=0.1,gamma=1-1/T": lambda env: f"@discriminator_gradient_penalty=0.1@gamma={horizon_gamma(env)}",
+    "action-scaled c": lambda env: "@discriminator_action_input=scaled",
+}
+
+
+def variant_label(algo: str, env: str) -> str:
+    """A sweep entry's label with env-specific values named by their rule: ``demodice@gamma=0.999`` ->
+    ``demodice (gamma=1-1/T)``; any other entry stays as it is."""
+    for name, overrides in VARIANTS.items():
+        if algo == f"demodice{overrides(env)}":
+            return f"demodice ({name})"
+    return algo
+
+
+def cell_algos(env: str, task: str, wide: bool) -> list[tuple[str, int]]:
+    """The sweep entries of one (env, task) cell with their budgets."""
+    algos = ["demodice", "iswbc", *(f"bc@beta={beta}" for beta in BC_BETAS)]
+    if task == "M3":
+        algos += ["valuedice", "bcnd", *(f"demodice{variant(env)}" for variant in VARIANTS.values())]
+    long = (env, task) == LONG_CELL[:2]
+    entries = [(algo, LONG_BUDGET if long and algo in LONG_CELL[2] else BUDGET[task]) for algo in algos]
+    if wide and (env, task) in WIDE_CELLS:
+        entries += [(f"{algo}@{WIDE}", BUDGET[task]) for algo in ("demodice", "bc@beta=0", "bc@beta=1")]
+    return entries
+
+
+def build_grid(envs: Iterable[str], tasks: Iterable[str], seeds: list[int], wide: bool) -> list[RunSpec]:
+    return [
+        RunSpec(algo, env, task, seed, n_timesteps=steps, eval_freq=EVAL_FREQ)
+        for env in envs
+        for task in tasks
+        for algo, steps in cell_algos(env, task, wide)
+        for seed in seeds
+    ]
+
+
+#: Member-updates/s at [64, 64], batch 256, one thread, training only, on this project's 2-core CPU when quiet.
+#: ``benchmarks/results/throughput.json`` replaces them where it measured the batched path.
+UPDATES_PER_SECOND = {"demodice": 94.0, "iswbc": 171.0, "valuedice": 126.0, "bcnd": 280.0, "bc": 489.0}
+
+
+def measured_rates(path: Path = ROOT / "results" / "throughput.json") -> dict[str, float]:
+    """Aggregate member-updates/s of the batched path at [64, 64] per algorithm, where throughput.json has them."""
+    if not path.is_file():
+        return {}
+    batched = json.loads(path.read_text()).get("batched_net64", {})
+    return {algo.lower(): float(rate) for algo, rate in batched.items() if isinstance(rate, (int, float))}
+
+
+def plan(grid: list[RunSpec], rates: dict[str, float], workers: int) -> str:
+    """The compute plan: runs, member-updates and hours per algorithm (one worker per core), as text."""
+    by_algo: dict[str, list[float]] = defaultdict(lambda: [0, 0.0, 0.0])
+    for spec in grid:
+        rate = rates[spec.base_algo] / (16.0 if WIDE in spec.algo else 1.0)  # [256, 256]: ~16x the flops of [64, 64]
+        row = by_algo[spec.base_algo]
+        row[0] += 1
+        row[1] += spec.n_timesteps or 0
+        row[2] += (spec.n_timesteps or 0) / rate / 3600
+    lines = ["| algorithm | runs | member-updates | hours (1 core) |", "|---|---|---|---|"]
+    for algo, (runs, updates, hours) in sorted(by_algo.items()):
+        lines.append(f"| {algo} | {runs:.0f} | {updates / 1e6:.1f}M | {hours:.1f} |")
+    total_updates = sum(row[1] for row in by_algo.values())
+    total = sum(row[2] for row in by_algo.values())
+    lines.append(f"| all | {len(grid)} | {total_updates / 1e6:.1f}M | {total:.1f} ({total / workers:.1f} on {workers}) |")
+    return "\n".join(lines)
+
+
+def score_at(result: dict[str, Any], budget: int, last_k: int = LAST_K) -> float | None:
+    """Mean normalized score of the last ``last_k`` evaluations at or before ``budget``; None if the run stopped
+    before reaching it."""
+    steps = np.asarray(result["eval"]["timesteps"])
+    if len(steps) == 0 or steps[-1] < budget:
+        return None
+    means = np.asarray(result["eval"]["mean_normalized_score"])[steps <= budget]
+    return float(means[-last_k:].mean())
+
+
+def cell_stat(runs: list[dict[str, Any]], budget: int) -> tuple[float, float, int] | None:
+    """(mean, s.e., n) over the seeds that reached ``budget``; None if none did."""
+    scores = [s for s in (score_at(run, budget) for run in runs) if s is not None]
+    if not scores:
+        return None
+    se = float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else 0.0
+    return float(np.mean(scores)), se, len(scores)
+
+
+def verdict(demodice: tuple[float, float, int] | None, best_bc: tuple[float, float, int] | None) -> str:
+    """The claim at one budget: where the best BC(beta) is below 60 (BC fails), DemoDICE must reach 80 and lead by 20."""
+    if demodice is None or best_bc is None:
+        return "not run"
+    if best_bc[0] >= 60:
+        return "BC does not fail"
+    return "holds" if demodice[0] >= 80 and demodice[0] >= best_bc[0] + 20 else "fails"
+
+
+def _fmt(stat: tuple[float, float, int] | None) -> str:
+    return "-" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]})"
+
+
+def claim_table(results: list[dict[str, Any]], task: str = "M3") -> str:
+    """Per env and budget: DemoDICE (paper settings) and its variants vs the best BC(beta), ISW-BC, ValueDICE, BCND."""
+    cells: dict[str, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+    for result in results:
+        if result["task"] == task:
+            cells[result["env"]][variant_label(result.get("label", result["algo"]), result["env"])].append(result)
+    header = "| env | budget | DemoDICE | best BC(beta) | ISW-BC | ValueDICE | BCND | claim | DemoDICE variants |"
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for env in sorted(cells):
+        labels = cells[env]
+        for budget in CHECKPOINTS:
+            demodice = cell_stat(labels.get("demodice", []), budget)
+            bcs = {label: cell_stat(runs, budget) for label, runs in labels.items() if label.startswith("bc@beta=")}
+            ranked = sorted(((stat, label) for label, stat in bcs.items() if stat), key=lambda item: -item[0][0])
+            best = ranked[0] if ranked else None
+            others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
+            variants = [
+                f"{label[len('demodice (') : -1]} {stat[0]:.1f}"
+                for label, runs in sorted(labels.items())
+                if label.startswith("demodice (") and (stat := cell_stat(runs, budget))
+            ]
+            if demodice is None and best is None and not variants:
+                continue
+            best_text = "-" if best is None else f"{_fmt(best[0])} {best[1].removeprefix('bc@')}"
+            row = [env, f"{budget // 1000}k", _fmt(demodice), best_text, *map(_fmt, others)]
+            row += [verdict(demodice, best[0] if best else None), "; ".join(variants) or "-"]
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def write_outputs(results_dir: Path) -> None:
+    """claim.md (the claim table on M3 and M1) and budget.png (every cell's curves) in ``results_dir``."""
+    from sb3_demodice.zoo.plots import load_results, plot_curves
+
+    results = load_results([results_dir])
+    for result in results:
+        result["label"] = variant_label(result.get("label", result["algo"]), result["env"])
+    text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in ("M3", "M1"))
+    note = (
+        f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
+        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
+    )
+    tmp = results_dir / "claim.md.tmp"
+    tmp.write_text(f"{text}\n\n{note}\n")
+    tmp.replace(results_dir / "claim.md")
+    figure = plot_curves(results, results_dir / "budget.png", "Normalized score against gradient steps (v2 grid)")
+    print(f"{text}\n\n{note}\nfigure: {figure}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default=",".join(ENVS))
+    parser.add_argument("--tasks", default="M1,M3")
+    parser.add_argument("--seeds", default="0-4")
+    parser.add_argument("--algos", default=None, help="only these sweep entries (comma-separated), e.g. demodice,bc@beta=0")
+    parser.add_argument("--wide", action="store_true", help="add [256, 256] runs on HalfCheetah-v5 and IDP M3")
+    parser.add_argument("--results-dir", type=Path, default=RESULTS)
+    parser.add_argument("-f", "--log-folder", type=Path, default=Path("logs/claim"), help="rl-zoo log folders")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--plan", action="store_true", help="print the compute plan; run nothing")
+    parser.add_argument("--table", action="store_true", help="only rebuild claim.md and budget.png from the JSON")
+    args = parser.parse_args()
+    if args.table:
+        write_outputs(args.results_dir)
+        return
+    grid = build_grid(args.envs.split(","), args.tasks.split(","), parse_seeds(args.seeds), args.wide)
+    if args.algos:
+        grid = [spec for spec in grid if spec.algo in args.algos.split(",")]
+    if args.plan:
+        print(plan(grid, {**UPDATES_PER_SECOND, **measured_rates()}, args.workers))
+        return
+    sweep = Sweep(grid, args.results_dir, args.log_folder)
+    written = run_sweep(sweep, workers=args.workers)
+    print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
+    write_outputs(args.results_dir)
+
+
+if __name__ == "__main__":
+    main()

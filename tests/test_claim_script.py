@@ -1,0 +1,73 @@
+"""benchmarks/claim.py: the v2 grid, the score at a budget, and the claim table's verdicts."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def claim() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("claim", ROOT / "benchmarks" / "claim.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["claim"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def result(env: str, label: str, seed: int, scores: list[float], task: str = "M3") -> dict[str, Any]:
+    steps = [10_000 * (i + 1) for i in range(len(scores))]
+    return {
+        "env": env, "task": task, "algo": label.split("@")[0], "label": label, "seed": seed,
+        "eval": {"timesteps": steps, "mean_normalized_score": scores}, "final_normalized_score": scores[-1],
+    }  # fmt: skip
+
+
+def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
+    grid = claim.build_grid(["HalfCheetah-v5", "Pendulum-v1"], ["M1", "M3"], [0, 1], wide=False)
+    algos = {(s.env, s.task, s.algo): s.n_timesteps for s in grid if s.seed == 0}
+    assert algos["HalfCheetah-v5", "M3", "demodice"] == 1_000_000 and algos["HalfCheetah-v5", "M3", "bc@beta=0"] == 1_000_000
+    assert algos["HalfCheetah-v5", "M3", "bc@beta=1"] == 300_000 and algos["Pendulum-v1", "M1", "demodice"] == 100_000
+    assert ("Pendulum-v1", "M1", "valuedice") not in algos and ("Pendulum-v1", "M3", "bcnd") in algos
+    # gamma = 1 - 1/T from each env's time limit
+    assert ("Pendulum-v1", "M3", "demodice@gamma=0.995") in algos and ("HalfCheetah-v5", "M3", "demodice@gamma=0.999") in algos
+    assert claim.variant_label("demodice@gamma=0.995", "Pendulum-v1") == "demodice (gamma=1-1/T)"
+    assert claim.variant_label("bc@beta=0", "Pendulum-v1") == "bc@beta=0"
+    wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
+    assert sum(claim.WIDE in s.algo for s in wide) == 3
+    assert all(spec.eval_freq == 10_000 for spec in grid)
+
+
+def test_score_at_a_budget_averages_the_last_evaluations_up_to_it(claim: ModuleType) -> None:
+    run = result("Pendulum-v1", "demodice", 0, [0.0, 10.0, 20.0, 30.0, 40.0, 50.0])
+    assert claim.score_at(run, 50_000) == pytest.approx(30.0)  # evaluations at 30k, 40k, 50k
+    assert claim.score_at(run, 60_000) == pytest.approx(40.0)
+    assert claim.score_at(run, 100_000) is None  # the run stopped before
+
+
+def test_claim_table_verdicts(claim: ModuleType) -> None:
+    results = [
+        *(result("Pendulum-v1", "demodice", s, [90.0] * 10) for s in range(3)),
+        *(result("Pendulum-v1", "bc@beta=0", s, [40.0] * 10) for s in range(3)),
+        *(result("Pendulum-v1", "bc@beta=1", s, [10.0] * 10) for s in range(3)),
+        *(result("Reacher-v5", "demodice", s, [90.0] * 10) for s in range(2)),
+        *(result("Reacher-v5", "bc@beta=0", s, [85.0] * 10) for s in range(2)),
+        *(result("Hopper-v5", "demodice", s, [70.0] * 10) for s in range(2)),
+        *(result("Hopper-v5", "bc@beta=0.5", s, [30.0] * 10) for s in range(2)),
+        *(result("Hopper-v5", "demodice (penalty=0)", s, [95.0] * 10) for s in range(2)),
+    ]
+    rows = {tuple(cell.strip() for cell in line.split("|")[1:3]): line for line in claim.claim_table(results).splitlines()}
+    pendulum = rows["Pendulum-v1", "100k"]
+    assert "| holds |" in pendulum and "40.0 ± 0.0 (n=3) beta=0" in pendulum
+    assert "| BC does not fail |" in rows["Reacher-v5", "100k"]
+    hopper = rows["Hopper-v5", "50k"]
+    assert "| fails |" in hopper and "penalty=0 95.0" in hopper
+    assert ("Pendulum-v1", "300k") not in rows  # no run reached it
