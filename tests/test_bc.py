@@ -85,7 +85,7 @@ def test_one_forward_pass_update_equals_two_separate_passes(pendulum_datasets):
                batch_size=16, policy_kwargs={"net_arch": [8]}, seed=0)  # fmt: skip
     model.learn(1)
     actor = model.policy.actor
-    th.manual_seed(1)
+    model.rng.manual_seed(1)
     expert, union = model.expert_buffer.sample(16), model.union_buffer.sample(16)
     separate = bc_beta_loss(
         actor.log_prob(expert.observations, expert.actions), actor.log_prob(union.observations, union.actions), 0.25
@@ -94,7 +94,7 @@ def test_one_forward_pass_update_equals_two_separate_passes(pendulum_datasets):
     before = [p.detach().clone() for p in actor.parameters()]
     optimizer = th.optim.SGD(actor.parameters(), lr=1.0)
     model.actor_optimizer = optimizer
-    th.manual_seed(1)
-    model.train(1, 16)  # the same two batches, drawn from the same RNG state
+    model.rng.manual_seed(1)
+    model.train(1, 16)  # the same two batches, drawn from the same state of the model's rng
     for p, p0, g in zip(actor.parameters(), before, expected, strict=True):
         th.testing.assert_close(p0 - p.detach(), g, rtol=1e-5, atol=1e-6)

@@ -75,6 +75,32 @@ def test_same_seed_same_parameters(algo, pendulum_datasets):
     assert not th.equal(params(first), params(other))
 
 
+def test_training_draws_only_from_the_model_generator(algo, pendulum_datasets):
+    """Every draw of a gradient step comes from ``model.rng``: the global torch RNG between steps changes nothing,
+    and restoring the generator's state (with parameters and optimizers) replays the same updates."""
+    cls, kwargs = algo
+    reference, disturbed = (make(cls, kwargs, pendulum_datasets) for _ in range(2))
+    assert isinstance(reference.rng, th.Generator) and reference.rng.device == reference.device
+    reference.learn(40)
+
+    class Disturb(BaseCallback):
+        def _on_step(self) -> bool:
+            th.manual_seed(int(self.num_timesteps) * 7919)
+            th.rand(3)
+            return True
+
+    disturbed.learn(40, callback=Disturb())
+    assert th.equal(params(reference), params(disturbed))
+    state = reference.rng.get_state()
+    snapshot = reference._snapshot()
+    first = params(reference.learn(10, reset_num_timesteps=False))
+    reference._restore(snapshot)
+    reference.rng.set_state(state)
+    reference.num_timesteps -= 10
+    reference._n_updates -= 10
+    assert th.equal(first, params(reference.learn(10, reset_num_timesteps=False)))
+
+
 class Recorder(BaseCallback):
     def __init__(self) -> None:
         super().__init__()

@@ -453,13 +453,13 @@ def test_fused_nu_pass_has_the_gradient_of_the_plain_statement(pendulum_datasets
     nu, params = model.policy.nu, list(model.policy.nu.parameters())
     e, u = model.expert_buffer.sample(16), model.union_buffer.sample(16)
     reward = th.randn(16)
-    th.manual_seed(1)
+    model.rng.manual_seed(1)
     fused = th.autograd.grad(model._nu_loss(e, u, reward)[0], params)
-    th.manual_seed(1)
+    model.rng.manual_seed(1)
     points = [
         u.observations,
-        interpolate(e.observations, u.observations),
-        interpolate(e.next_observations, u.next_observations),
+        interpolate(e.observations, u.observations, model.rng),
+        interpolate(e.next_observations, u.next_observations, model.rng),
     ]
     initial = model.union_buffer.sample_initial(16)
     adv = advantage(reward, nu(u.observations), nu(u.next_observations), u.terminations, model.gamma)

@@ -83,7 +83,7 @@ def test_nu_descends_its_loss_with_the_actor_fixed(penalty):
     expert, replay = model.expert_buffer.sample(512), model.union_buffer.sample(512)
 
     def nu_loss() -> float:
-        th.manual_seed(7)  # the same actor samples and interpolations each time
+        model.rng.manual_seed(7)  # the same actor samples and interpolations each time
         objective, gradient_penalty = model._objective(expert, replay)
         return (objective + penalty * gradient_penalty).item()
 
@@ -115,13 +115,13 @@ def test_one_backward_pass_gives_nu_its_loss_gradient_and_the_actor_that_of_minu
     actor, nu = model.policy.actor, model.policy.nu
     th.manual_seed(0)
     expert, replay = model.expert_buffer.sample(64), model.union_buffer.sample(64)
-    th.manual_seed(3)
+    model.rng.manual_seed(3)
     loss, penalty = model._objective(expert, replay)
     nu_grads = th.autograd.grad(loss + 10.0 * penalty, list(nu.parameters()), retain_graph=True)
     actor_grads = th.autograd.grad(-loss + 1e-4 * orthogonal_regularization(actor.latent), list(actor.parameters()))
     monkeypatch.setattr(model.expert_buffer, "sample", lambda batch_size: expert)
     monkeypatch.setattr(model.union_buffer, "sample", lambda batch_size: replay)
-    th.manual_seed(3)
+    model.rng.manual_seed(3)
     model.train(gradient_steps=1, batch_size=64)
     for parameter, expected in zip([*nu.parameters(), *actor.parameters()], [*nu_grads, *actor_grads], strict=True):
         th.testing.assert_close(parameter.grad, expected, rtol=1e-5, atol=1e-7)

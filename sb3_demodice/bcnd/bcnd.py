@@ -122,7 +122,7 @@ class BCND(OfflineAlgorithm):
         super()._prepare_buffers()
         if len(self.union_buffer) < self.n_policies:
             raise ValueError(f"BCND needs at least n_policies={self.n_policies} transitions, got {len(self.union_buffer)}.")
-        self._shards = th.randperm(len(self.union_buffer), device=self.device).chunk(self.n_policies)
+        self._shards = th.randperm(len(self.union_buffer), device=self.device, generator=self.rng).chunk(self.n_policies)
         if self.num_timesteps < self.iteration_timesteps:
             self._weights = th.ones(len(self.union_buffer), device=self.device)
             self.eta = 1.0
@@ -142,7 +142,7 @@ class BCND(OfflineAlgorithm):
 
     def _restart(self, member: GaussianPolicy) -> None:
         """Re-initialise pi_k and forget its Adam moments (one Adam holds all K; a member without grads is skipped)."""
-        member.reset_parameters()
+        member.reset_parameters(self.rng)
         for parameter in member.parameters():
             self.actor_optimizer.state.pop(parameter, None)
 
@@ -156,7 +156,7 @@ class BCND(OfflineAlgorithm):
             if position == 0:
                 self._restart(member)
             shard = self._shards[k]
-            idx = shard[th.randint(0, len(shard), (batch_size,), device=self.device)]
+            idx = shard[th.randint(0, len(shard), (batch_size,), device=self.device, generator=self.rng)]
             obs, actions = self.union_buffer.observations[idx], self.union_buffer.actions[idx]
             loss = bcnd_loss(member.log_prob(obs, actions), self._weights[idx])
             update_learning_rate(self.actor_optimizer, zeta * self.eta)

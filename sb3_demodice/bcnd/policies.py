@@ -28,11 +28,18 @@ class GaussianPolicy(nn.Module):
         self.mu = mlp(input_dim, action_dim, net_arch, activation_fn)
         self.log_std = nn.Parameter(th.zeros(action_dim))
 
-    def reset_parameters(self) -> None:
-        """Fresh weights, as at every BCND iteration (Algorithm 1: "Initialize parameters theta^k")."""
+    def reset_parameters(self, generator: th.Generator | None = None) -> None:
+        """Fresh weights, as at every BCND iteration (Algorithm 1: "Initialize parameters theta^k").
+
+        The distribution of ``nn.Linear``'s own initialisation, drawn from ``generator`` (on the parameters' device;
+        ``None`` is torch's global generator).
+        """
         for layer in self.mu.modules():
             if isinstance(layer, nn.Linear):
-                layer.reset_parameters()
+                nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+                if layer.bias is not None:
+                    bound = 1 / math.sqrt(layer.in_features) if layer.in_features > 0 else 0.0
+                    nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
         nn.init.zeros_(self.log_std)
 
     def forward(self, obs: th.Tensor) -> th.Tensor:

@@ -34,10 +34,13 @@ class TransitionBuffer:
 
     :param data: the transitions, already in network layout
     :param device: where the tensors live
+    :param generator: the random stream of the batch indices, a ``torch.Generator`` on ``device`` (the model's
+        ``rng``); ``None`` draws from torch's global generator
     """
 
-    def __init__(self, data: Transitions, device: th.device | str) -> None:
+    def __init__(self, data: Transitions, device: th.device | str, generator: th.Generator | None = None) -> None:
         self.device = th.device(device)
+        self.generator = generator
 
         def put(x: np.ndarray, dtype: th.dtype = th.float32) -> th.Tensor:
             return th.as_tensor(x, device=self.device).to(dtype)
@@ -55,7 +58,7 @@ class TransitionBuffer:
 
     def sample(self, batch_size: int) -> TransitionBatch:
         """Draw ``batch_size`` transitions uniformly with replacement."""
-        idx = th.randint(0, self.size, (batch_size,), device=self.device)
+        idx = th.randint(0, self.size, (batch_size,), device=self.device, generator=self.generator)
         return TransitionBatch(
             self.observations.index_select(0, idx),
             self.actions.index_select(0, idx),
@@ -66,5 +69,5 @@ class TransitionBuffer:
 
     def sample_initial(self, batch_size: int) -> th.Tensor:
         """Draw ``batch_size`` initial observations uniformly with replacement: (B, D)."""
-        idx = th.randint(0, len(self.initial_observations), (batch_size,), device=self.device)
+        idx = th.randint(0, len(self.initial_observations), (batch_size,), device=self.device, generator=self.generator)
         return self.initial_observations.index_select(0, idx)

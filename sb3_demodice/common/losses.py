@@ -44,9 +44,12 @@ def input_gradient_penalty(
     return (grad.norm(dim=1) - target).square().mean()
 
 
-def interpolate(a: th.Tensor, b: th.Tensor) -> th.Tensor:
-    """Random per-row convex combinations eps * a + (1 - eps) * b, eps ~ U(0, 1): two (B, ...) -> (B, ...)."""
-    eps = th.rand(a.shape[0], *([1] * (a.dim() - 1)), device=a.device)
+def interpolate(a: th.Tensor, b: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
+    """Random per-row convex combinations eps * a + (1 - eps) * b, eps ~ U(0, 1): two (B, ...) -> (B, ...).
+
+    ``generator`` (on the tensors' device) draws eps; ``None`` is torch's global generator.
+    """
+    eps = th.rand(a.shape[0], *([1] * (a.dim() - 1)), device=a.device, generator=generator)
     return eps * a + (1 - eps) * b
 
 
@@ -82,7 +85,11 @@ class DiscriminatorTerms(NamedTuple):
 
 
 def discriminator_objective(
-    logit_fn: Callable[[th.Tensor], th.Tensor], expert_inputs: th.Tensor, union_inputs: th.Tensor, grad_penalty_coef: float
+    logit_fn: Callable[[th.Tensor], th.Tensor],
+    expert_inputs: th.Tensor,
+    union_inputs: th.Tensor,
+    grad_penalty_coef: float,
+    generator: th.Generator | None = None,
 ) -> DiscriminatorTerms:
     """Eq. 13 as a loss plus ``grad_penalty_coef`` times a WGAN-GP penalty (centred at 1) on r of Eq. 14.
 
@@ -92,13 +99,14 @@ def discriminator_objective(
     :param logit_fn: c as logits on concatenated inputs, (N, D + A) -> (N,)
     :param expert_inputs: (B, D + A) expert concat(s, a)
     :param union_inputs: (B, D + A) union concat(s, a)
+    :param generator: draws the shuffle and the interpolation coefficients (``None``: torch's global generator)
     """
     b = len(expert_inputs)
     logits = logit_fn(th.cat([expert_inputs, union_inputs]))
     grad_penalty = th.zeros((), device=logits.device)
     if grad_penalty_coef > 0:
-        shuffled = union_inputs[th.randperm(len(union_inputs), device=union_inputs.device)]
-        points = th.cat([interpolate(expert_inputs, union_inputs), interpolate(union_inputs, shuffled)])
+        shuffled = union_inputs[th.randperm(len(union_inputs), device=union_inputs.device, generator=generator)]
+        points = th.cat([interpolate(expert_inputs, union_inputs, generator), interpolate(union_inputs, shuffled, generator)])
         grad_penalty = gradient_penalty(lambda x: discriminator_reward(logit_fn(x)), points)
     cross_entropy = discriminator_loss(logits[:b], logits[b:])
     loss = cross_entropy + grad_penalty_coef * grad_penalty

@@ -49,12 +49,17 @@ class OfflineAlgorithm(BaseAlgorithm):
     :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``, ``state_dependent_std``, ...)
     :param tensorboard_log: tensorboard log folder, or None
     :param verbose: 0 silent, 1 logs to stdout
-    :param seed: seed for torch, numpy and the env
+    :param seed: seed for torch, numpy and the env, and of :attr:`rng`
     :param device: ``"auto"``, ``"cpu"`` or ``"cuda"``
     :param _init_setup_model: build the networks now (``load`` passes False)
     """
 
     policy: OfflinePolicy
+    #: The one random stream of training: every draw of a gradient step (batch indices, interpolation coefficients,
+    #: shuffles, sampled actions, BCND's shards) comes from this generator on the model's device, seeded with ``seed``
+    #: (a fresh nondeterministic seed when ``seed`` is None) when the model is built. Its ``get_state()`` /
+    #: ``set_state()`` is the whole random state of a run; it is not part of a saved model.
+    rng: th.Generator
     #: Whether this algorithm bootstraps through next states, and so uses absorbing states by default.
     absorbing_default: ClassVar[bool] = False
 
@@ -164,14 +169,19 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
-        self.expert_buffer = TransitionBuffer(self._network_layout(self.expert_data), self.device)
-        self.union_buffer = TransitionBuffer(self._network_layout(self.union_data), self.device)
+        self.expert_buffer = TransitionBuffer(self._network_layout(self.expert_data), self.device, self.rng)
+        self.union_buffer = TransitionBuffer(self._network_layout(self.union_data), self.device, self.rng)
 
     # ------------------------------------------------------------------ model
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        self.rng = th.Generator(device=self.device)
+        if self.seed is None:
+            self.rng.seed()
+        else:
+            self.rng.manual_seed(self.seed)
         self._check_spaces()
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, absorbing=self.absorbing, **self.policy_kwargs
@@ -209,6 +219,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             "imperfect_data",
             "expert_buffer",
             "union_buffer",
+            "rng",
             "_log_values",
             "_last_good_state",
         ]

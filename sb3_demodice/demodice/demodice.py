@@ -218,6 +218,7 @@ class DemoDICE(OfflineAlgorithm):
             th.cat([expert.observations, expert.actions], dim=1),
             th.cat([union.observations, union.actions], dim=1),
             self.discriminator_gradient_penalty,
+            self.rng,
         )
         self._record("train/discriminator_loss", terms.cross_entropy)
         self._record("train/discriminator_grad_penalty", terms.grad_penalty)
@@ -237,8 +238,8 @@ class DemoDICE(OfflineAlgorithm):
         if self.nu_gradient_penalty > 0:
             # Penalty at union states and expert/union interpolations of s and s'; nu(s) is read off the same pass.
             interpolations = [
-                interpolate(expert.observations, union.observations),
-                interpolate(expert.next_observations, union.next_observations),
+                interpolate(expert.observations, union.observations, self.rng),
+                interpolate(expert.next_observations, union.next_observations, self.rng),
             ]
             points = th.cat([points, *interpolations]).requires_grad_(True)
         nu_points = nu(points)

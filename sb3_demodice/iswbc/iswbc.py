@@ -107,6 +107,7 @@ class ISWBC(OfflineAlgorithm):
                 th.cat([expert.observations, expert.actions], dim=1),
                 th.cat([union.observations, union.actions], dim=1),
                 self.discriminator_gradient_penalty,
+                self.rng,
             )
             weights = self._importance_weights(disc.union_logits)
             actor_loss = self._actor_loss(union, weights)

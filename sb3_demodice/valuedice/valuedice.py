@@ -142,11 +142,13 @@ class ValueDICE(OfflineAlgorithm):
     def _policy_actions(self, observations: th.Tensor) -> th.Tensor:
         """Reparameterised samples of pi(s), tanh(mean + std * eps): (B, D) -> (B, A) in (-1, 1).
 
-        Zero at absorbing states, as the data's absorbing transitions. Sampled from the actor's parameters directly,
-        not through a torch distribution, so a NaN reaches the loss check instead of the distribution's validation.
+        eps ~ N(0, 1) from the model's ``rng``. Zero at absorbing states, as the data's absorbing transitions. Sampled
+        from the actor's parameters directly, not through a torch distribution, so a NaN reaches the loss check
+        instead of the distribution's validation.
         """
         mean, log_std = self.policy.actor.dist_params(observations)
-        actions = th.tanh(mean + log_std.exp() * th.randn_like(mean))
+        noise = th.randn(mean.shape, device=mean.device, generator=self.rng)
+        actions = th.tanh(mean + log_std.exp() * noise)
         if self.policy.absorbing:
             actions = actions * (1 - observations[:, -1:])
         return actions
@@ -166,7 +168,7 @@ class ValueDICE(OfflineAlgorithm):
         replay_diff = bellman_diff(replay_values, replay.terminations, self.gamma)
         loss = value_dice_loss(initial_nu, expert_diff, replay_diff, self.replay_regularization, self.gamma)
         # one interpolation coefficient per row for (s, a) and (s', pi(s')), as the official code
-        points = interpolate(expert_pairs, replay_pairs).flatten(0, 1)
+        points = interpolate(expert_pairs, replay_pairs, self.rng).flatten(0, 1)
         return loss, gradient_penalty(self.policy.nu.net, points, target=1.0)
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
