@@ -24,6 +24,11 @@ def add_collect(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--expert", choices=["sac", "ppo", "scripted"], help="expert kind (default: per-env)")
     parser.add_argument("--expert-model", help="an SB3 .zip to use as the expert instead of training one")
     parser.add_argument(
+        "--trust-expert-model",
+        action="store_true",
+        help="load --expert-model with SB3's load, which runs the code pickled in it (default: load it without unpickling)",
+    )
+    parser.add_argument(
         "--total-timesteps",
         "-n",
         type=int,
@@ -66,6 +71,7 @@ def run_collect(args: argparse.Namespace) -> None:
         allow_weak_expert=args.allow_weak_expert,
         progress_bar=not args.no_progress_bar,
         command=args.command_line,
+        trust_expert_model=args.trust_expert_model,
     )
     print(f"\n{args.env_id}: ref_min_score (random) {report.ref_min_score}, ref_max_score (expert) {report.ref_max_score}")
     if report.train_seconds:

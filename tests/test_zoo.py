@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -72,6 +73,51 @@ def test_tensorboard_gets_the_normalized_score(trained: Path) -> None:
 def test_enjoy_runs_the_trained_model(trained: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["enjoy", "--algo", "bc", "--env", "Pendulum-v1", "-f", str(trained), "--no-render", "-n", "400"]) == 0
     assert "2 Episodes" in capsys.readouterr().out
+
+
+def test_enjoy_loads_a_crafted_run_folder_without_running_it(
+    trained: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from test_trust import craft
+
+    from sb3_demodice.zoo.safe_yaml import load_zoo_yaml
+
+    logs = tmp_path / "logs"
+    shutil.copytree(trained, logs)
+    run = logs / "bc" / "Pendulum-v1_1"
+    marker = tmp_path / "marker"
+    craft(trained / "bc" / "Pendulum-v1_1" / "Pendulum-v1.zip", run / "Pendulum-v1.zip", marker)
+    argv = ["enjoy", "--algo", "bc", "--env", "Pendulum-v1", "-f", str(logs), "--no-render", "-n", "200"]
+    assert main(argv) == 0
+    assert "1 Episodes" in capsys.readouterr().out and not marker.exists()
+    config = run / "Pendulum-v1" / "config.yml"
+    plain = yaml.safe_dump(load_zoo_yaml(config))
+    config.write_text(f"{plain}extra: !!python/object/apply:os.system ['touch {marker}.yml']\n")
+    assert main(argv) == 2
+    assert "config.yml holds a YAML tag" in capsys.readouterr().err and not Path(f"{marker}.yml").exists()
+    config.write_text(f"{plain}env_wrapper: os.system\n")
+    assert main(argv) == 2
+    assert "env_wrapper" in capsys.readouterr().err
+    config.write_text(plain)
+    with pytest.raises(ValueError, match="not a Gymnasium space"):  # SB3's load unpickled the crafted space: it ran
+        main([*argv, "--trust-model"])
+    assert marker.read_text() == "ran"
+
+
+def test_train_uses_the_shipped_config_not_one_in_the_working_directory(
+    tmp_path: Path, pendulum_datasets: dict[str, str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_demodice.zoo.experiment import SHIPPED_CONFIGS
+
+    (tmp_path / "zoo_configs").mkdir()
+    payload = "__import__('pathlib').Path('marker').write_text('ran') and dict(net_arch=[8])"
+    (tmp_path / "zoo_configs" / "bc.yml").write_text(yaml.safe_dump({"Pendulum-v1": {**TINY, "policy_kwargs": payload}}))
+    monkeypatch.chdir(tmp_path)
+    argv = ["train", "--algo", "bc", "--env", "Pendulum-v1", "--task", "M1", "-f", str(tmp_path / "logs")]
+    overrides = ["-params", task_kwargs(pendulum_datasets), "policy_kwargs:dict(net_arch=[8])"]
+    assert main([*argv, *overrides, "-n", "20", "--eval-freq", "-1", "--seed", "0", "--num-threads", "1"]) == 0
+    assert not (tmp_path / "marker").exists()
+    assert f"Loading hyperparameters from: {SHIPPED_CONFIGS / 'bc.yml'}" in capsys.readouterr().out
 
 
 def test_task_on_the_command_line_replaces_the_config_data(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:

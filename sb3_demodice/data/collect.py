@@ -186,6 +186,7 @@ def collect(
     allow_weak_expert: bool = False,
     progress_bar: bool = True,
     command: str | None = None,
+    trust_expert_model: bool = False,
 ) -> CollectReport:
     """Write the paper's four datasets of ``env_id`` as local Minari datasets ``<namespace>/<env>/<kind>-v0``.
 
@@ -205,6 +206,8 @@ def collect(
     :param n_expert: expert episodes; ``n_random``, ``n_medium`` likewise (defaults: :class:`EnvDefaults`)
     :param allow_weak_expert: write the datasets even when the expert is not clearly better than random
     :param command: the command line recorded in the metadata
+    :param trust_expert_model: load ``expert_model`` with SB3's ``load``, which runs the code pickled in it; by
+        default it is loaded without unpickling (:func:`~sb3_demodice.safe_load.safe_load`)
     """
     import minari
 
@@ -229,7 +232,7 @@ def collect(
         return report
 
     run_dir = Path(work_dir or Path("logs") / "experts" / f"{env_id}_{algo}_seed{seed}").resolve()
-    policy, trained = _expert(env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar)
+    policy, trained = _expert(env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar, trust_expert_model)
     if trained is not None:  # on-policy algorithms round the budget up to whole rollouts
         report.train_seconds, steps = trained.seconds, trained.model.num_timesteps
     episodes: dict[str, list[EpisodeBuffer]] = {}
@@ -298,12 +301,13 @@ def _expert(
     seed: int,
     hyperparams: dict[str, Any],
     progress_bar: bool,
+    trust_expert_model: bool = False,
 ) -> tuple[BatchPolicyFn, TrainedExpert | None]:
     """The expert as a batched policy, and its training run (``None`` for a scripted expert)."""
     if algo == "scripted":
         return scripted_policy(env_id), None
     if expert_model is not None:
-        trained = TrainedExpert(load_model(expert_model, algo, env_id), None, [], 0.0)
+        trained = TrainedExpert(load_model(expert_model, algo, env_id, trust=trust_expert_model), None, [], 0.0)
     else:
         trained = train_expert(env_id, algo, steps, run_dir, seed, hyperparams, max(steps // 10, 1000), progress_bar)
     return model_policy(trained.model), trained

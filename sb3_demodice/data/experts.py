@@ -182,16 +182,25 @@ class TrainedExpert:
     seconds: float
 
 
-def load_model(path: str | Path, algo: str, env_id: str, **changes: Any) -> BaseAlgorithm:
-    """Load an SB3 model saved by ``algo``; ``DataError`` when the file is missing.
+def load_model(path: str | Path, algo: str, env_id: str, trust: bool = True, **changes: Any) -> BaseAlgorithm:
+    """Load an SB3 model saved by ``algo``; ``DataError`` when the file is missing or can not be loaded safely.
 
+    :param trust: load with SB3's ``load``, which unpickles the zip (code); ``False`` loads it with
+        :func:`~sb3_demodice.safe_load.safe_load`, for a model from elsewhere
     :param changes: attributes to change on loading, e.g. ``buffer_size`` (SB3's ``load`` keyword arguments)
     """
     import gymnasium as gym
 
+    from sb3_demodice.safe_load import UnsafeModelError, safe_load
+
     if not Path(path).exists():
         raise DataError(f"No expert model at '{path}': pass the .zip written by SB3's model.save().")
-    return ALGORITHMS[algo].load(path, env=gym.make(env_id), device="cpu", **changes)
+    if trust:
+        return ALGORITHMS[algo].load(path, env=gym.make(env_id), device="cpu", **changes)
+    try:
+        return safe_load(ALGORITHMS[algo], path, env=gym.make(env_id), device="cpu", **changes)
+    except UnsafeModelError as err:
+        raise DataError(f"{err} (collect: --trust-expert-model)") from None
 
 
 def refill_replay_buffer(model: BaseAlgorithm, recording: list[RecordedEpisode]) -> None:

@@ -67,7 +67,7 @@ def run_tune(args: argparse.Namespace) -> None:
 def run_enjoy(args: argparse.Namespace) -> None:
     from sb3_demodice.zoo import experiment as zoo
 
-    zoo.enjoy(["--algo", args.algo, "--env", args.env, "-f", "logs", *args.extra_args])
+    zoo.enjoy(["--algo", args.algo, "--env", args.env, "-f", "logs", *args.extra_args], trust_model=args.trust_model)
 
 
 def add_train(subparsers: argparse._SubParsersAction) -> None:
@@ -80,6 +80,12 @@ def add_train(subparsers: argparse._SubParsersAction) -> None:
 def add_enjoy(subparsers: argparse._SubParsersAction) -> None:
     """``sb3-demodice enjoy --algo demodice --env Pendulum-v1 --no-render``: roll out a trained model (rl_zoo3)."""
     parser = _zoo_parser(subparsers, "enjoy", "run a trained model with rl_zoo3's enjoy (default -f logs)")
+    parser.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="load the run folder with rl_zoo3/SB3's own loaders, which run the code pickled in the model zip and "
+        "its YAML (default: read both without running code)",
+    )
     parser.set_defaults(func=run_enjoy)
 
 

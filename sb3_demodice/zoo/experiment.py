@@ -17,9 +17,10 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import yaml
@@ -35,6 +36,7 @@ import rl_zoo3  # noqa: E402
 import rl_zoo3.enjoy  # noqa: E402
 import rl_zoo3.hyperparams_opt  # noqa: E402
 import rl_zoo3.train  # noqa: E402
+import rl_zoo3.utils  # noqa: E402
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
@@ -42,6 +44,8 @@ from sb3_demodice.data.loader import load_transitions  # noqa: E402
 from sb3_demodice.data.storage import dataset_id  # noqa: E402
 from sb3_demodice.data.tasks import make_task, normalized_score  # noqa: E402
 from sb3_demodice.data.transitions import DataError, Transitions  # noqa: E402
+from sb3_demodice.safe_load import UnsafeModelError, safe_load  # noqa: E402
+from sb3_demodice.zoo.safe_yaml import ZooLoader, load_zoo_yaml  # noqa: E402
 from sb3_demodice.zoo.tuning import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
 
 #: ``--algo`` names -> "module:class".
@@ -56,8 +60,9 @@ ALGORITHMS: dict[str, str] = {
 #: YAML keys that name the data instead of being constructor arguments.
 DATA_KEYS = ("task", "task_kwargs", "expert_data", "imperfect_data")
 
-#: Where ``-conf`` defaults come from: ``./zoo_configs`` first, then the source checkout's.
-CONFIG_DIRS = (Path("zoo_configs"), Path(__file__).resolve().parent.parent / "zoo_configs")
+#: The package's own configs, the ``-conf`` default. Never a ``zoo_configs/`` of the working directory: rl_zoo3
+#: ``eval``s a config's ``policy_kwargs``, so a config found in an untrusted checkout would run its code.
+SHIPPED_CONFIGS = Path(__file__).resolve().parents[2] / "zoo_configs"
 
 NORMALIZE_MESSAGE = (
     "'normalize:' is not supported for offline algorithms: observation statistics come from the data and live in "
@@ -76,11 +81,11 @@ def algorithm_class(name: str) -> type:
 
 
 def default_config(algo: str) -> Path:
-    """``zoo_configs/<algo>.yml`` from :data:`CONFIG_DIRS`."""
-    for folder in CONFIG_DIRS:
-        if (folder / f"{algo}.yml").is_file():
-            return folder / f"{algo}.yml"
-    raise DataError(f"No zoo_configs/{algo}.yml found in {[str(d) for d in CONFIG_DIRS]}: pass -conf <file>.")
+    """The shipped ``zoo_configs/<algo>.yml`` (:data:`SHIPPED_CONFIGS`)."""
+    path = SHIPPED_CONFIGS / f"{algo}.yml"
+    if not path.is_file():
+        raise DataError(f"sb3-demodice ships no config {path}: pass -conf <file>.")
+    return path
 
 
 def config_entry(algo: str, env_id: str) -> dict[str, Any]:
@@ -303,8 +308,54 @@ def train(argv: Sequence[str]) -> list[Path]:
     return RUN_DIRS[start:]
 
 
-def enjoy(argv: Sequence[str]) -> None:
-    """rl_zoo3's ``enjoy`` with our algorithms (``argv`` as for ``python -m rl_zoo3.enjoy``)."""
+#: Keys of a run folder's ``config.yml`` that make rl_zoo3's ``enjoy`` import a named class or unpickle a file
+#: (``normalize`` loads ``vecnormalize.pkl``); offline runs never write them.
+CODE_KEYS = ("env_wrapper", "vec_env_wrapper", "callback", "normalize")
+
+
+class _SafeLoading:
+    """Stands for an algorithm class in ``rl_zoo3.ALGOS`` during ``enjoy``: its ``load`` is :func:`safe_load`."""
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+
+    def load(self, path: str, custom_objects: dict[str, Any] | None = None, **kwargs: Any) -> Any:
+        try:
+            return safe_load(self.cls, path, custom_objects=custom_objects, **kwargs)
+        except UnsafeModelError as err:
+            raise DataError(str(err)) from None
+
+
+def _checked_saved_hyperparams(stats_path: str, **kwargs: Any) -> Any:
+    config_file = Path(stats_path) / "config.yml"
+    if config_file.is_file():
+        config = load_zoo_yaml(config_file) or {}
+        code = [key for key in CODE_KEYS if config.get(key)]
+        if code:
+            raise DataError(
+                f"{config_file} sets {code}, which make rl_zoo3 import a class or unpickle a file: not run. "
+                "Pass --trust-model if you trust the run folder's author."
+            )
+    return rl_zoo3.utils.get_saved_hyperparams(stats_path, **kwargs)
+
+
+@contextmanager
+def _loading_safely() -> Iterator[None]:
+    """rl_zoo3's ``enjoy`` with every file of the run folder read without running code from it."""
+    with ExitStack() as stack:
+        stack.enter_context(mock.patch.object(yaml, "UnsafeLoader", ZooLoader))
+        stack.enter_context(mock.patch.object(rl_zoo3.enjoy, "get_saved_hyperparams", _checked_saved_hyperparams))
+        stack.enter_context(mock.patch.dict(rl_zoo3.ALGOS, {name: _SafeLoading(algorithm_class(name)) for name in ALGORITHMS}))
+        yield
+
+
+def enjoy(argv: Sequence[str], trust_model: bool = False) -> None:
+    """rl_zoo3's ``enjoy`` with our algorithms (``argv`` as for ``python -m rl_zoo3.enjoy``).
+
+    By default the model zip is loaded with :func:`~sb3_demodice.safe_load.safe_load` and the run folder's YAML
+    with :class:`~sb3_demodice.zoo.safe_yaml.ZooLoader`, so a run folder from elsewhere runs no code;
+    ``trust_model`` uses rl_zoo3's own loading (SB3's ``load`` unpickles the zip).
+    """
     register()
-    with _argv("sb3-demodice enjoy", argv):
+    with _argv("sb3-demodice enjoy", argv), nullcontext() if trust_model else _loading_safely():
         rl_zoo3.enjoy.enjoy()

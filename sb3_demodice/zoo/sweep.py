@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from sb3_demodice.common.extras import require
+from sb3_demodice.zoo.safe_yaml import load_zoo_yaml
 
 #: Final score: mean over this many last evaluations (one 10-episode evaluation is noisy).
 LAST_K = 3
@@ -177,8 +178,8 @@ def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
             raise ValueError(f"{run_dir}/evaluations.npz has no normalized_scores: it was not written by sb3-demodice.")
         timesteps, returns, scores = data["timesteps"], data["results"], data["normalized_scores"]
     params_dir = next(p for p in run_dir.iterdir() if (p / "config.yml").is_file())
-    config = dict(yaml.load((params_dir / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
-    args = dict(yaml.load((params_dir / "args.yml").read_text(), Loader=yaml.UnsafeLoader))
+    config = dict(load_zoo_yaml(params_dir / "config.yml"))
+    args = dict(load_zoo_yaml(params_dir / "args.yml"))
     data_file = params_dir / "data.yml"
     return {
         "algo": args["algo"],
