@@ -90,7 +90,7 @@ def test_safe_load_predicts_as_sb3_load(name: str, models: dict[str, Path]) -> N
 
 
 @pytest.mark.parametrize("name", ["BC", "SAC"])
-def test_a_crafted_zip_runs_code_with_sb3_load_but_not_with_safe_load(name: str, models: dict[str, Path], tmp_path: Path) -> None:
+def test_a_crafted_zip_runs_code_with_sb3_load_not_with_safe_load(name: str, models: dict[str, Path], tmp_path: Path) -> None:
     marker = tmp_path / "marker"
     crafted = craft(models[name], tmp_path / "crafted.zip", marker)
     with pytest.warns(UserWarning, match="extra"):
