@@ -27,6 +27,8 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule
 
+from sb3_demodice.common.model_files import check_model_zip
+
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound=BaseAlgorithm)
 
 SERIALIZED = ":serialized:"
@@ -158,8 +160,7 @@ def safe_data(cls: type[BaseAlgorithm], data: dict[str, Any], path: Any) -> tupl
 
 
 def _read_zip(path: str | Path) -> tuple[dict[str, Any], dict[str, bytes]]:
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"No model file at '{path}': pass the .zip written by model.save().")
+    path = check_model_zip(path)  # a missing, truncated or damaged file is named with its fault
     try:
         with zipfile.ZipFile(path) as archive:
             parts = {name: archive.read(name) for name in archive.namelist()}

@@ -161,3 +161,13 @@ def test_interrupted_write_leaves_no_dataset(monkeypatch: pytest.MonkeyPatch) ->
     assert not dataset_exists("tfull/pendulum/expert-v0")
     assert "tfull/pendulum/expert-v0" not in minari.list_local_datasets()
     assert not list(datasets_root().glob(".tmp-*"))
+
+
+def test_rollouts_report_progress_when_asked(capsys) -> None:
+    from sb3_demodice.data.rollouts import rollout_batched
+
+    rollout_batched("Pendulum-v1", None, 3, seed=0, n_envs=2)
+    assert capsys.readouterr().err == ""
+    rollout_batched("Pendulum-v1", None, 3, seed=0, n_envs=2, progress="random episodes")
+    err = capsys.readouterr().err
+    assert "random episodes" in err and "3/3" in err and "steps=600" in err

@@ -18,6 +18,7 @@ import yaml
 from stable_baselines3 import PPO, SAC
 
 from sb3_demodice import BC, DemoDICE
+from sb3_demodice.common.model_files import ModelFileError
 from sb3_demodice.data.experts import load_model
 from sb3_demodice.data.transitions import DataError
 from sb3_demodice.safe_load import UnsafeModelError, safe_load
@@ -129,7 +130,7 @@ def test_unknown_classes_and_files_are_refused(models: dict[str, Path], tmp_path
     with pytest.raises(UnsafeModelError, match="observation_space"):
         safe_load(BC, rewrite(models["BC"], tmp_path / "c.zip", "observation_space", ":type:", "<class 'evil.Space'>"))
     (tmp_path / "d.zip").write_bytes(b"not a zip")
-    with pytest.raises(UnsafeModelError, match="not a model zip"):
+    with pytest.raises(ModelFileError, match=r"d\.zip' \(9 bytes\) is not a zip file"):
         safe_load(BC, tmp_path / "d.zip")
 
 

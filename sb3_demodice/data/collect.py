@@ -241,7 +241,13 @@ def collect(
     for kind, kind_policy in (("random", None), ("expert", policy)):
         if kind in todo:
             start = time.perf_counter()
-            episodes[kind] = rollout_batched(env_id, kind_policy, counts[kind], seed + _SEED_OFFSETS[kind])
+            episodes[kind] = rollout_batched(
+                env_id,
+                kind_policy,
+                counts[kind],
+                seed + _SEED_OFFSETS[kind],
+                progress=f"{kind} episodes" if progress_bar else None,
+            )
             seconds[kind] = time.perf_counter() - start
             returns[kind] = episode_returns(episodes[kind])
         else:
@@ -258,7 +264,13 @@ def collect(
     if "medium" in todo:
         start = time.perf_counter()
         medium_policy, how["medium"] = _medium_policy(env_id, algo, policy, trained, refs, medium_score, medium_epsilon, seed)
-        episodes["medium"] = rollout_batched(env_id, medium_policy, counts["medium"], seed + _SEED_OFFSETS["medium"])
+        episodes["medium"] = rollout_batched(
+            env_id,
+            medium_policy,
+            counts["medium"],
+            seed + _SEED_OFFSETS["medium"],
+            progress="medium episodes" if progress_bar else None,
+        )
         seconds["medium"] = time.perf_counter() - start
     if "replay" in todo:
         if trained is None or trained.recording is None:
@@ -353,6 +365,8 @@ def _write(
 
     start = time.perf_counter()
     versions = _versions()
+    n_steps = sum(len(episode.actions) for episode in episodes)
+    print(f"Writing {dataset_id_}: {len(episodes)} episodes, {n_steps} steps ...", flush=True)
     with warnings.catch_warnings():  # Minari asks for author, email, permalink and eval env: provenance covers it
         warnings.filterwarnings("ignore", message=r".*is set to None.*", category=UserWarning)
         written = write_dataset(

@@ -56,13 +56,18 @@ def rollout_episodes(env: gym.Env, policy: PolicyFn | None, n_episodes: int, see
 
 
 def rollout_batched(
-    env_id: str, policy: BatchPolicyFn | None, n_episodes: int, seed: int, n_envs: int = 16
+    env_id: str, policy: BatchPolicyFn | None, n_episodes: int, seed: int, n_envs: int = 16, progress: str | None = None
 ) -> list[EpisodeBuffer]:
     """Like :func:`rollout_episodes`, with ``n_envs`` envs stepping together (batched policy).
 
     Episode ``i`` is reset with seed ``seed + i`` and stored at position ``i`` whichever env ran it.
+    ``progress``: a label for a progress bar of finished episodes (and steps), or None for none.
     """
     from minari.data_collector import EpisodeBuffer
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_episodes, desc=progress, unit="episode", disable=progress is None)
+    n_steps = 0
 
     envs = [gym.make(env_id) for _ in range(min(n_envs, n_episodes))]
     for k, env in enumerate(envs):
@@ -118,7 +123,11 @@ def rollout_batched(
                     truncations=ep["truncations"],
                     infos={},
                 )
+                n_steps += len(ep["actions"])
+                bar.update(1)
+                bar.set_postfix(steps=n_steps, refresh=False)
                 start(k)
+    bar.close()
     return episodes  # type: ignore[return-value]
 
 
