@@ -57,7 +57,7 @@ def test_save_load_predicts_identically_without_env_and_continues_training(algo,
     # with env and data again, training continues from the saved optimizer state
     resumed = cls.load(tmp_path / "model.zip", env="Pendulum-v1", expert_data=pendulum_datasets["expert"],
                        imperfect_data=pendulum_datasets["random"])  # fmt: skip
-    for name in model._optimizer_names:
+    for name in model.optimizer_names:
         saved = getattr(model, f"{name}_optimizer").state_dict()["state"]
         restored = getattr(resumed, f"{name}_optimizer").state_dict()["state"]
         assert saved.keys() == restored.keys() and all(th.equal(saved[k]["exp_avg"], restored[k]["exp_avg"]) for k in saved)
@@ -127,7 +127,7 @@ def test_learning_rate_schedule_advances_and_logs_reach_csv_and_tensorboard(algo
     with open(tmp_path / "progress.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["time/total_timesteps"]) for r in rows] == [10, 20, 30]
-    name = model._optimizer_names[0]  # the actor's (or BCND's policies') optimizer follows `learning_rate`
+    name = model.optimizer_names[0]  # the actor's (or BCND's policies') optimizer follows `learning_rate`
     lrs = [float(r[f"train/{name}_learning_rate"]) for r in rows]
     assert lrs[0] > lrs[1] > lrs[2] > 0
     losses = [k for k in rows[0] if k.startswith("train/") and k.endswith("loss")]
@@ -198,8 +198,8 @@ def test_tensorboard_runs_are_named_after_the_algorithm(algo, pendulum_datasets,
 def test_adam_is_fused_by_default_and_optimizer_kwargs_override_it(algo, pendulum_datasets):
     cls, kwargs = algo
     model = make(cls, kwargs, pendulum_datasets)
-    for name in model._optimizer_names:
+    for name in model.optimizer_names:
         assert getattr(model, f"{name}_optimizer").defaults["fused"] is True
     plain = make(cls, kwargs, pendulum_datasets, policy_kwargs={"net_arch": [32], "optimizer_kwargs": {}})
-    for name in plain._optimizer_names:
+    for name in plain.optimizer_names:
         assert not getattr(plain, f"{name}_optimizer").defaults["fused"]

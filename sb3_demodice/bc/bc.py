@@ -84,9 +84,7 @@ class BC(OfflineAlgorithm):
                 )
                 expert_lp, union_lp = log_prob.split(batch_size)
             loss = bc_beta_loss(expert_lp, union_lp, self.beta)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.actor_optimizer.step()
+            self._optimize(loss, "actor")
             self._record("train/actor_loss", loss)
             if expert_lp is not None:
                 self._record("train/expert_nll", -expert_lp.mean())

@@ -161,9 +161,7 @@ class BCND(OfflineAlgorithm):
             loss = bcnd_loss(member.log_prob(obs, actions), self._weights[idx])
             update_learning_rate(self.actor_optimizer, zeta * self.eta)
             self.logger.record("train/actor_learning_rate", zeta * self.eta)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.actor_optimizer.step()
+            self._optimize(loss, "actor")
             self._record("train/actor_loss", loss)
             if within == self.n_policies * n_steps - 1:
                 self._update_weights()

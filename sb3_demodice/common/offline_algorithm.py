@@ -6,7 +6,7 @@ import copy
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -34,8 +34,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     """Base class of the offline imitation algorithms: data handling, the learn loop, logging, save/load.
 
     A subclass writes ``_setup_model`` (calling this one, which makes the actor's optimizer, then
-    :meth:`_make_optimizer` for each of its other networks) and
-    ``train(gradient_steps, batch_size)``, recording losses with :meth:`_record`.
+    :meth:`_make_optimizer` for each of its other networks, named in :attr:`optimizer_names`) and
+    ``train(gradient_steps, batch_size)``, stepping with :meth:`_optimize` and recording losses with :meth:`_record`.
 
     :param policy: the policy class or its alias (``"MlpPolicy"``)
     :param env: the env the policy acts in (required for ``learn``; its spaces are checked against the data)
@@ -55,6 +55,11 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: OfflinePolicy
+    #: The networks this algorithm optimises: each ``name`` has a ``<name>_optimizer`` and a ``<name>_lr_schedule``
+    #: attribute, saved with the model as ``<name>_optimizer.pth``.
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor",)
+    actor_optimizer: th.optim.Optimizer
+    actor_lr_schedule: Schedule
     #: Whether this algorithm bootstraps through next states, and so uses absorbing states by default.
     absorbing_default: ClassVar[bool] = False
 
@@ -88,7 +93,6 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.absorbing = self.absorbing_default if absorbing is None else bool(absorbing)
         self.expert_data = expert_data
         self.imperfect_data = imperfect_data
-        self._optimizer_names: list[str] = []
         if _init_setup_model:
             if env is None:
                 raise ValueError(
@@ -177,29 +181,52 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.observation_space, self.action_space, self.lr_schedule, absorbing=self.absorbing, **self.policy_kwargs
         )
         self.policy = self.policy.to(self.device)
-        self._optimizer_names = []
         # every algorithm trains its actor at `learning_rate`; subclasses add their other networks' optimizers
-        self._make_optimizer("actor", self.policy.actor.parameters(), self.learning_rate)
+        self.actor_optimizer, self.actor_lr_schedule = self._make_optimizer(self.policy.actor.parameters(), self.learning_rate)
         if self.expert_data is not None and self.imperfect_data is not None:
             self._load_data()
             self.policy.set_normalizer(*self._normalizer_statistics())
 
-    def _make_optimizer(self, name: str, parameters: Iterable[th.nn.Parameter], learning_rate: float | Schedule) -> None:
-        """Create ``self.<name>_optimizer`` with its own learning-rate schedule ``self.<name>_lr_schedule``."""
+    def _make_optimizer(
+        self, parameters: Iterable[th.nn.Parameter], learning_rate: float | Schedule
+    ) -> tuple[th.optim.Optimizer, Schedule]:
+        """An optimizer of the policy's class over ``parameters`` and its own learning-rate schedule."""
         schedule = FloatSchedule(learning_rate)
-        optimizer = self.policy.optimizer_class(parameters, lr=schedule(1.0), **self.policy.optimizer_kwargs)
-        setattr(self, f"{name}_optimizer", optimizer)
-        setattr(self, f"{name}_lr_schedule", schedule)
-        self._optimizer_names.append(name)
+        optimizer_class: Callable[..., th.optim.Optimizer] = self.policy.optimizer_class
+        return optimizer_class(parameters, lr=schedule(1.0), **self.policy.optimizer_kwargs), schedule
+
+    def _optimizer(self, name: str) -> th.optim.Optimizer:
+        """The optimizer of the network ``name`` (one of :attr:`optimizer_names`)."""
+        optimizer: th.optim.Optimizer = getattr(self, f"{name}_optimizer")
+        return optimizer
+
+    def _optimize(self, loss: th.Tensor, *names: str, ascend: tuple[str, ...] = ()) -> None:
+        """One backward pass of ``loss``, then one step of each named optimizer.
+
+        Several networks' losses may be summed into ``loss`` when the networks are disjoint and each loss reaches only
+        its own (other inputs detached): each network then steps on its own loss's gradient, all from the same
+        pre-update parameters. The networks in ``ascend`` have their gradients negated: they maximise ``loss``.
+        """
+        optimizers = [self._optimizer(name) for name in names]
+        for optimizer in optimizers:
+            optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        for name in ascend:
+            for group in self._optimizer(name).param_groups:
+                for parameter in group["params"]:
+                    if parameter.grad is not None:
+                        parameter.grad.neg_()
+        for optimizer in optimizers:
+            optimizer.step()
 
     def _update_learning_rates(self) -> None:
-        for name in self._optimizer_names:
+        for name in self.optimizer_names:
             lr = getattr(self, f"{name}_lr_schedule")(self._current_progress_remaining)
-            update_learning_rate(getattr(self, f"{name}_optimizer"), lr)
+            update_learning_rate(self._optimizer(name), lr)
             self.logger.record(f"train/{name}_learning_rate", lr)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", *(f"{name}_optimizer" for name in self._optimizer_names)], []
+        return ["policy", *(f"{name}_optimizer" for name in self.optimizer_names)], []
 
     def _excluded_save_params(self) -> list[str]:
         # Datasets are never pickled into a model: pass them again to load() to continue training.

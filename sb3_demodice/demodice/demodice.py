@@ -137,6 +137,11 @@ class DemoDICE(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: DemoDICEPolicy
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor", "nu", "discriminator")
+    nu_optimizer: th.optim.Optimizer
+    nu_lr_schedule: Schedule
+    discriminator_optimizer: th.optim.Optimizer
+    discriminator_lr_schedule: Schedule
     absorbing_default: ClassVar[bool] = True
 
     def __init__(
@@ -182,8 +187,10 @@ class DemoDICE(OfflineAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._make_optimizer("nu", self.policy.nu.parameters(), self.critic_learning_rate)
-        self._make_optimizer("discriminator", self.policy.discriminator.parameters(), self.discriminator_learning_rate)
+        self.nu_optimizer, self.nu_lr_schedule = self._make_optimizer(self.policy.nu.parameters(), self.critic_learning_rate)
+        self.discriminator_optimizer, self.discriminator_lr_schedule = self._make_optimizer(
+            self.policy.discriminator.parameters(), self.discriminator_learning_rate
+        )
         self._weight_sums = None
 
     def _excluded_save_params(self) -> list[str]:
@@ -270,34 +277,25 @@ class DemoDICE(OfflineAlgorithm):
 
     # ------------------------------------------------------------------ training
 
-    def _step(self, loss: th.Tensor, names: tuple[str, ...]) -> None:
-        """One backward pass of the summed losses (their networks are disjoint), then one step per optimizer."""
-        optimizers = [getattr(self, f"{name}_optimizer") for name in names]
-        for optimizer in optimizers:
-            optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
-
     def train(self, gradient_steps: int, batch_size: int) -> None:
         for _ in range(gradient_steps):
             expert = self.expert_buffer.sample(batch_size)
             union = self.union_buffer.sample(batch_size)
             if self._n_updates < self.pretrain_discriminator_steps:
-                self._step(self._discriminator_terms(expert, union).loss, ("discriminator",))
+                self._optimize(self._discriminator_terms(expert, union).loss, "discriminator")
                 continue
             losses: list[th.Tensor] = []
+            names: tuple[str, ...] = ()
             if self.pretrain_discriminator_steps == 0:
                 disc = self._discriminator_terms(expert, union)
                 union_logits, losses, names = disc.union_logits.detach(), [disc.loss], ("discriminator",)
             else:  # pretrained, now frozen
                 with th.no_grad():
                     union_logits = self.policy.discriminator(union.observations, union.actions)
-                names = ()
             reward, into_absorbing = self._reward(union, union_logits)  # Eq. 14, detached: no gradient into c
             nu_loss, adv = self._nu_loss(expert, union, reward, into_absorbing)
             losses += [nu_loss, self._actor_loss(union, adv)]
-            self._step(th.stack(losses).sum(), (*names, "nu", "actor"))
+            self._optimize(th.stack(losses).sum(), *names, "nu", "actor")
 
     def _dump_logs(self) -> None:
         """Add ``train/w_expert_ratio``: mean weight on expert-labelled over non-expert-labelled union transitions.

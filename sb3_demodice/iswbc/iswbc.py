@@ -61,6 +61,9 @@ class ISWBC(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: ISWBCPolicy
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor", "discriminator")
+    discriminator_optimizer: th.optim.Optimizer
+    discriminator_lr_schedule: Schedule
 
     def __init__(
         self,
@@ -89,7 +92,9 @@ class ISWBC(OfflineAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._make_optimizer("discriminator", self.policy.discriminator.parameters(), self.discriminator_learning_rate)
+        self.discriminator_optimizer, self.discriminator_lr_schedule = self._make_optimizer(
+            self.policy.discriminator.parameters(), self.discriminator_learning_rate
+        )
 
     def _importance_weights(self, union_logits: th.Tensor) -> th.Tensor:
         return importance_weights(union_logits, self.weight_threshold)
@@ -111,11 +116,7 @@ class ISWBC(OfflineAlgorithm):
             weights = self._importance_weights(disc.union_logits)
             actor_loss = self._actor_loss(union, weights)
             # the networks are disjoint and the weights detached: one backward pass serves both
-            self.discriminator_optimizer.zero_grad(set_to_none=True)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            (disc.loss + actor_loss).backward()
-            self.discriminator_optimizer.step()
-            self.actor_optimizer.step()
+            self._optimize(disc.loss + actor_loss, "discriminator", "actor")
             self._record("train/actor_loss", actor_loss)
             self._record("train/discriminator_loss", disc.cross_entropy)
             self._record("train/discriminator_grad_penalty", disc.grad_penalty)

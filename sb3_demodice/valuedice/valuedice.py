@@ -102,6 +102,9 @@ class ValueDICE(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: ValueDICEPolicy
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor", "nu")
+    nu_optimizer: th.optim.Optimizer
+    nu_lr_schedule: Schedule
     absorbing_default = True
 
     def __init__(
@@ -137,7 +140,7 @@ class ValueDICE(OfflineAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._make_optimizer("nu", self.policy.nu.parameters(), self.nu_learning_rate)
+        self.nu_optimizer, self.nu_lr_schedule = self._make_optimizer(self.policy.nu.parameters(), self.nu_learning_rate)
 
     def _policy_actions(self, observations: th.Tensor) -> th.Tensor:
         """Reparameterised samples of pi(s), tanh(mean + std * eps): (B, D) -> (B, A) in (-1, 1).
@@ -176,16 +179,8 @@ class ValueDICE(OfflineAlgorithm):
             nu_loss = loss + self.nu_gradient_penalty * penalty
             orthogonality = self.actor_orthogonal_regularization * orthogonal_regularization(actor.latent)
             # One backward pass of the same pre-update objective: nu descends on +loss (the penalty's inputs are
-            # detached, so it reaches nu only); the actor's gradient of loss - orthogonality is negated, so the actor
-            # descends on -loss + orthogonality.
-            self.nu_optimizer.zero_grad(set_to_none=True)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            (nu_loss - orthogonality).backward()
-            for parameter in actor.parameters():
-                if parameter.grad is not None:
-                    parameter.grad.neg_()
-            self.nu_optimizer.step()
-            self.actor_optimizer.step()
+            # detached, so it reaches nu only); the actor ascends on loss - orthogonality.
+            self._optimize(nu_loss - orthogonality, "nu", "actor", ascend=("actor",))
             self._record("train/value_dice_loss", loss)
             self._record("train/nu_loss", nu_loss)
             self._record("train/actor_loss", orthogonality - loss)
