@@ -17,6 +17,8 @@ from stable_baselines3.common.monitor import Monitor
 
 from sb3_demodice import BC, BCND, ISWBC, DataError, DemoDICE, NonFiniteError, ValueDICE
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
+from sb3_demodice.data.loader import load_transitions
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN
 
 SMALL = {"policy_kwargs": {"net_arch": [32]}, "batch_size": 32}
 
@@ -203,3 +205,17 @@ def test_adam_is_fused_by_default_and_optimizer_kwargs_override_it(algo, pendulu
     plain = make(cls, kwargs, pendulum_datasets, policy_kwargs={"net_arch": [32], "optimizer_kwargs": {}})
     for name in plain.optimizer_names:
         assert not getattr(plain, f"{name}_optimizer").defaults["fused"]
+
+
+def test_the_callers_data_is_left_as_it_is(algo, pendulum_datasets):
+    """The model labels unlabelled expert rows and lays the data out for its networks in new arrays only."""
+    cls, kwargs = algo
+    expert, imperfect = load_transitions(pendulum_datasets["expert"]), load_transitions(pendulum_datasets["random"])
+    before = {name: (getattr(expert, name).copy(), getattr(imperfect, name).copy()) for name in ("observations", "source")}
+    assert (expert.source == SOURCE_UNKNOWN).all()
+    model = cls("MlpPolicy", "Pendulum-v1", expert, imperfect, **{"seed": 0, **SMALL, **kwargs})
+    model.learn(5)
+    for name, (expert_before, imperfect_before) in before.items():
+        np.testing.assert_array_equal(getattr(expert, name), expert_before)
+        np.testing.assert_array_equal(getattr(imperfect, name), imperfect_before)
+    assert (model.expert_data.source == SOURCE_EXPERT).all()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -164,7 +165,16 @@ def _two_episodes() -> Transitions:
 
 
 def test_absorbing_states_follow_every_terminal_transition():
-    data = add_absorbing_states(_two_episodes())
+    raw = _two_episodes()
+    with pytest.raises(DataError, match="absorbing flag"):
+        add_absorbing_states(raw)  # its last column is a feature, not the flag
+
+    def with_flag(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x, np.zeros((len(x), 1), np.float32)], axis=1)
+
+    flagged = replace(raw, observations=with_flag(raw.observations), next_observations=with_flag(raw.next_observations),
+                      initial_observations=with_flag(raw.initial_observations))  # fmt: skip
+    data = add_absorbing_states(flagged)
     assert data.observations.shape == (7, 3)  # one absorbing -> absorbing step for the one terminal step
     np.testing.assert_array_equal(data.observations[:6, -1], 0)
     np.testing.assert_array_equal(data.next_observations[2], [0, 0, 1])  # the terminal step leads to the absorbing state

@@ -7,6 +7,7 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -17,9 +18,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
 from sb3_demodice.common.buffers import TransitionBuffer
-from sb3_demodice.common.policies import ACTION_EPS, OfflinePolicy
+from sb3_demodice.common.policies import OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions, add_absorbing_states
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -116,7 +117,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Turn ``expert_data`` / ``imperfect_data`` into :class:`Transitions` and check them against the spaces."""
         self._check_spaces()
         expert = load_transitions(self.expert_data, source=SOURCE_EXPERT)
-        expert.source[expert.source == SOURCE_UNKNOWN] = SOURCE_EXPERT
+        unlabelled = expert.source == SOURCE_UNKNOWN
+        if unlabelled.any():  # a new container: a caller's own Transitions keep their labels
+            expert = replace(expert, source=np.where(unlabelled, SOURCE_EXPERT, expert.source))
         self.expert_data = expert
         self.imperfect_data = load_transitions(self.imperfect_data, source=SOURCE_UNKNOWN)
         obs_dim = int(np.prod(self.observation_space.shape))
@@ -148,28 +151,10 @@ class OfflineAlgorithm(BaseAlgorithm):
         obs = self.union_data.observations if data is None else data.observations
         return obs.mean(axis=0), obs.std(axis=0)
 
-    def _network_layout(self, data: Transitions) -> Transitions:
-        """Normalise observations with the policy's statistics, add absorbing states if used, scale actions."""
-        mean = self.policy.obs_mean.cpu().numpy()
-        std = self.policy.obs_std.cpu().numpy()
-        actions = np.clip(self.policy.scale_action(data.actions), -1 + ACTION_EPS, 1 - ACTION_EPS)
-        layout = Transitions(
-            observations=(data.observations - mean) / std,
-            actions=actions,
-            next_observations=(data.next_observations - mean) / std,
-            rewards=data.rewards,
-            terminations=data.terminations,
-            truncations=data.truncations,
-            episode_ids=data.episode_ids,
-            initial_observations=(data.initial_observations - mean) / std,
-            source=data.source,
-        )
-        return add_absorbing_states(layout) if self.absorbing else layout
-
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
-        self.expert_buffer = TransitionBuffer(self._network_layout(self.expert_data), self.device)
-        self.union_buffer = TransitionBuffer(self._network_layout(self.union_data), self.device)
+        self.expert_buffer = TransitionBuffer(self.policy.network_layout(self.expert_data), self.device)
+        self.union_buffer = TransitionBuffer(self.policy.network_layout(self.union_data), self.device)
 
     # ------------------------------------------------------------------ model
 

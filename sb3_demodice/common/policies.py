@@ -14,6 +14,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
+from sb3_demodice.data.transitions import Transitions, add_absorbing_states
+
 #: Mean and log-std bounds of the actor's Gaussian, as in the official DemoDICE code.
 MEAN_MIN, MEAN_MAX = -7.0, 7.0
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -198,11 +200,39 @@ class OfflinePolicy(BasePolicy):
         self.obs_std.copy_(std_t)
 
     def net_observation(self, obs: th.Tensor) -> th.Tensor:
-        """Raw observations (B, obs_dim) -> network observations (B, D): normalised, flag column 0 if absorbing."""
+        """Raw observations (B, obs_dim) -> network observations (B, D): normalised, flag column 0 if absorbing.
+
+        The one observation layout: ``predict`` applies it to env observations, :meth:`network_layout` to the data.
+        """
         obs = (obs.reshape(len(obs), -1).float() - self.obs_mean) / self.obs_std
         if self.absorbing:
             obs = th.cat([obs, th.zeros(len(obs), 1, device=obs.device)], dim=1)
         return obs
+
+    @th.no_grad()
+    def network_layout(self, data: Transitions) -> Transitions:
+        """``data`` as the networks train on it, in new arrays (``data`` is left as it is).
+
+        Observations through :meth:`net_observation`, actions scaled to [-1, 1] and clipped to +-(1 - ACTION_EPS), and,
+        with absorbing states, the absorbing transitions of :func:`~sb3_demodice.data.transitions.add_absorbing_states`.
+        (N, obs_dim) observations -> (N + n_terminal, D) with absorbing states, (N, D) without.
+        """
+
+        def layout(obs: np.ndarray) -> np.ndarray:
+            return self.net_observation(th.as_tensor(obs, device=self.device)).cpu().numpy()
+
+        net_data = Transitions(
+            observations=layout(data.observations),
+            actions=np.clip(self.scale_action(data.actions), -1 + ACTION_EPS, 1 - ACTION_EPS),
+            next_observations=layout(data.next_observations),
+            rewards=data.rewards.copy(),
+            terminations=data.terminations.copy(),
+            truncations=data.truncations.copy(),
+            episode_ids=data.episode_ids.copy(),
+            initial_observations=layout(data.initial_observations),
+            source=data.source.copy(),
+        )
+        return add_absorbing_states(net_data) if self.absorbing else net_data
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic)

@@ -137,26 +137,23 @@ def concatenate(parts: list[Transitions]) -> Transitions:
 
 
 def add_absorbing_states(data: Transitions) -> Transitions:
-    """DAC-style absorbing states: one flag column, and an absorbing -> absorbing step after every terminal one.
+    """DAC-style absorbing states: an absorbing -> absorbing step after every terminal one.
 
-    Every state gets a trailing flag column (0). A terminal transition's next state becomes the absorbing state
-    (zeros, flag 1), and one absorbing -> absorbing transition with a zero action is appended for each terminal
-    transition, so nu learns the value of being absorbed. Applies after every terminal transition, whatever the
-    episode's length. Input (N, obs_dim) -> output (N + n_terminal, obs_dim + 1).
+    ``data`` already carries the absorbing flag as its last observation column, 0 on every real state (the network
+    layout of :meth:`~sb3_demodice.common.policies.OfflinePolicy.net_observation`). A terminal transition's next state
+    becomes the absorbing state (zeros, flag 1), and one absorbing -> absorbing transition with a zero action is
+    appended for each terminal transition, so nu learns the value of being absorbed. Applies after every terminal
+    transition, whatever the episode's length. Input (N, D) -> output (N + n_terminal, D).
     """
-    n, obs_dim = data.observations.shape
+    n, width = data.observations.shape
+    if not (data.observations[:, -1] == 0).all() or not (data.initial_observations[:, -1] == 0).all():
+        raise DataError("add_absorbing_states needs observations whose last column is the absorbing flag, 0 on real states.")
     terminal = np.flatnonzero(data.terminations)
     k = len(terminal)
-    absorbing = np.zeros((1, obs_dim + 1), dtype=np.float32)
+    absorbing = np.zeros((1, width), dtype=np.float32)
     absorbing[0, -1] = 1.0
-
-    def with_flag(x: np.ndarray) -> np.ndarray:
-        out = np.zeros((len(x), obs_dim + 1), dtype=np.float32)
-        out[:, :obs_dim] = x
-        return out
-
-    obs = np.concatenate([with_flag(data.observations), np.repeat(absorbing, k, axis=0)])
-    next_obs = np.concatenate([with_flag(data.next_observations), np.repeat(absorbing, k, axis=0)])
+    obs = np.concatenate([data.observations, np.repeat(absorbing, k, axis=0)])
+    next_obs = np.concatenate([data.next_observations, np.repeat(absorbing, k, axis=0)])
     next_obs[terminal] = absorbing
     terminations = np.zeros(n + k, dtype=bool)  # nothing terminates any more: the absorbing state bootstraps
     return Transitions(
@@ -167,6 +164,6 @@ def add_absorbing_states(data: Transitions) -> Transitions:
         terminations=terminations,
         truncations=np.concatenate([data.truncations, np.zeros(k, dtype=bool)]),
         episode_ids=np.concatenate([data.episode_ids, data.episode_ids[terminal]]),
-        initial_observations=with_flag(data.initial_observations),
+        initial_observations=data.initial_observations,
         source=np.concatenate([data.source, data.source[terminal]]),
     )
