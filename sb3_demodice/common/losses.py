@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch as th
+
+if TYPE_CHECKING:
+    from sb3_demodice.common.buffers import TransitionBatch
+    from sb3_demodice.common.policies import Discriminator
 
 
 def weighted_log_likelihood(log_prob: th.Tensor, weights: th.Tensor | None = None) -> th.Tensor:
@@ -80,6 +84,14 @@ class DiscriminatorTerms(NamedTuple):
     union_logits: th.Tensor  # (B,)
     grad_penalty: th.Tensor  # scalar
 
+    def figures(self) -> dict[str, th.Tensor]:
+        """The logged figures of the step, as scalar tensors by logger key."""
+        return {
+            "train/discriminator_loss": self.cross_entropy,
+            "train/discriminator_grad_penalty": self.grad_penalty,
+            "train/discriminator_accuracy": discriminator_accuracy(self.expert_logits, self.union_logits),
+        }
+
 
 def discriminator_objective(
     logit_fn: Callable[[th.Tensor], th.Tensor], expert_inputs: th.Tensor, union_inputs: th.Tensor, grad_penalty_coef: float
@@ -103,3 +115,18 @@ def discriminator_objective(
     cross_entropy = discriminator_loss(logits[:b], logits[b:])
     loss = cross_entropy + grad_penalty_coef * grad_penalty
     return DiscriminatorTerms(loss, cross_entropy, logits[:b], logits[b:], grad_penalty)
+
+
+def discriminator_step(
+    discriminator: Discriminator, expert: TransitionBatch, union: TransitionBatch, grad_penalty_coef: float
+) -> DiscriminatorTerms:
+    """:func:`discriminator_objective` of c on one expert and one union batch of network-layout (s, a), B rows each.
+
+    The discriminator update DemoDICE and ISW-BC share; the caller steps on ``loss`` and records ``figures()``.
+    """
+    return discriminator_objective(
+        discriminator.logits,
+        th.cat([expert.observations, expert.actions], dim=1),
+        th.cat([union.observations, union.actions], dim=1),
+        grad_penalty_coef,
+    )

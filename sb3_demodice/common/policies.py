@@ -107,8 +107,12 @@ class Discriminator(nn.Module):
         super().__init__()
         self.net = mlp(input_dim + action_dim, 1, net_arch, activation_fn, bias=False)
 
+    def logits(self, inputs: th.Tensor) -> th.Tensor:
+        """c as a logit on already concatenated inputs concat(s, a): (B, D + A) -> (B,)."""
+        return self.net(inputs).squeeze(-1)
+
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return self.net(th.cat([obs, actions], dim=-1)).squeeze(-1)
+        return self.logits(th.cat([obs, actions], dim=-1))
 
 
 class OfflinePolicy(BasePolicy):

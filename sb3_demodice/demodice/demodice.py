@@ -15,9 +15,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from sb3_demodice.common.buffers import TransitionBatch, is_absorbing
 from sb3_demodice.common.losses import (
     DiscriminatorTerms,
-    discriminator_accuracy,
-    discriminator_objective,
     discriminator_reward,
+    discriminator_step,
     input_gradient_penalty,
     interpolate,
     self_normalized_weights,
@@ -220,15 +219,9 @@ class DemoDICE(OfflineAlgorithm):
 
     def _discriminator_terms(self, expert: TransitionBatch, union: TransitionBatch) -> DiscriminatorTerms:
         """Eq. 13 with its gradient penalty on one expert and one union batch; records the discriminator's figures."""
-        terms = discriminator_objective(
-            lambda x: self.policy.discriminator.net(x).squeeze(-1),
-            th.cat([expert.observations, expert.actions], dim=1),
-            th.cat([union.observations, union.actions], dim=1),
-            self.discriminator_gradient_penalty,
-        )
-        self._record("train/discriminator_loss", terms.cross_entropy)
-        self._record("train/discriminator_grad_penalty", terms.grad_penalty)
-        self._record("train/discriminator_accuracy", discriminator_accuracy(terms.expert_logits, terms.union_logits))
+        terms = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty)
+        for key, value in terms.figures().items():
+            self._record(key, value)
         return terms
 
     def _nu_loss(

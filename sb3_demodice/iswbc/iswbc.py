@@ -15,9 +15,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
-    discriminator_accuracy,
-    discriminator_objective,
     discriminator_reward,
+    discriminator_step,
     weighted_log_likelihood,
 )
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
@@ -44,7 +43,7 @@ class ISWBC(OfflineAlgorithm):
     NeurIPS 2023, https://arxiv.org/abs/2301.11687), beyond the DemoDICE paper.
 
     Each step trains, from the same pre-update parameters, the discriminator by Eq. 13 with a WGAN-GP penalty (the
-    shared :func:`~sb3_demodice.common.losses.discriminator_objective`) and the actor by BC on a union batch weighted
+    shared :func:`~sb3_demodice.common.losses.discriminator_step`) and the actor by BC on a union batch weighted
     with the discriminator's current c / (1 - c).
 
     :param policy: ``"MlpPolicy"`` or an :class:`ISWBCPolicy` subclass
@@ -107,19 +106,13 @@ class ISWBC(OfflineAlgorithm):
         for _ in range(gradient_steps):
             expert = self.expert_buffer.sample(batch_size)
             union = self.union_buffer.sample(batch_size)
-            disc = discriminator_objective(
-                lambda x: self.policy.discriminator.net(x).squeeze(-1),
-                th.cat([expert.observations, expert.actions], dim=1),
-                th.cat([union.observations, union.actions], dim=1),
-                self.discriminator_gradient_penalty,
-            )
+            disc = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty)
             weights = self._importance_weights(disc.union_logits)
             actor_loss = self._actor_loss(union, weights)
             # the networks are disjoint and the weights detached: one backward pass serves both
             self._optimize(disc.loss + actor_loss, "discriminator", "actor")
             self._record("train/actor_loss", actor_loss)
-            self._record("train/discriminator_loss", disc.cross_entropy)
-            self._record("train/discriminator_grad_penalty", disc.grad_penalty)
-            self._record("train/discriminator_accuracy", discriminator_accuracy(disc.expert_logits, disc.union_logits))
+            for key, value in disc.figures().items():
+                self._record(key, value)
             self._record("train/w_mean", weights.mean())
             self._record("train/w_max", weights.max())
