@@ -109,8 +109,8 @@ class BCND(OfflineAlgorithm):
         """L: ``policy_steps``, or 500 * |D^k| / N from the loaded data."""
         if self.policy_steps is not None:
             return self.policy_steps
-        assert isinstance(self.expert_data, Transitions) and isinstance(self.imperfect_data, Transitions)
-        shard = (len(self.expert_data) + len(self.imperfect_data)) / self.n_policies
+        expert, imperfect = self._loaded_data()
+        shard = (len(expert) + len(imperfect)) / self.n_policies
         return max(1, round(PAPER_EPOCHS * shard / self.batch_size))
 
     @property
@@ -147,7 +147,7 @@ class BCND(OfflineAlgorithm):
             self.actor_optimizer.state.pop(parameter, None)
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        members, n_steps = self.policy.actor.members, self.steps_per_policy
+        members, n_steps = self.policy.actor.policies, self.steps_per_policy
         zeta = self.actor_lr_schedule(self._current_progress_remaining)
         for step in range(self.num_timesteps, self.num_timesteps + gradient_steps):
             iteration, within = divmod(step, self.n_policies * n_steps)

@@ -11,7 +11,7 @@ scored -4 to 12 (normalised, 10k updates) where the tanh-Gaussian BC(beta=0) sco
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -63,13 +63,18 @@ class GaussianEnsemble(nn.Module):
         super().__init__()
         self.members = nn.ModuleList(GaussianPolicy(input_dim, action_dim, net_arch, activation_fn) for _ in range(n_policies))
 
+    @property
+    def policies(self) -> list[GaussianPolicy]:
+        """The K members pi_k, typed (``members`` is their ``nn.ModuleList``)."""
+        return [cast(GaussianPolicy, member) for member in self.members]
+
     def log_probs(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """log pi_k(a|s) for every member: (B, D), (B, A) -> (K, B)."""
-        return th.stack([member.log_prob(obs, actions) for member in self.members])
+        return th.stack([member.log_prob(obs, actions) for member in self.policies])
 
     def log_probs_at_mean(self, obs: th.Tensor) -> th.Tensor:
         """log pi_k(mu_k(s)|s) for every member: (B, D) -> (K, B)."""
-        return th.stack([member.log_prob_at_mean(obs) for member in self.members])
+        return th.stack([member.log_prob_at_mean(obs) for member in self.policies])
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """Actions in [-1, 1]: obs (B, D) -> (B, A)."""
@@ -78,7 +83,7 @@ class GaussianEnsemble(nn.Module):
             return means.mean(dim=0).clamp(-1, 1)
         pick = th.randint(0, len(self.members), (len(obs),), device=obs.device)
         rows = th.arange(len(obs), device=obs.device)
-        stds = th.stack([member.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() for member in self.members])  # (K, A)
+        stds = th.stack([member.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() for member in self.policies])  # (K, A)
         return (means[pick, rows] + stds[pick] * th.randn_like(means[0])).clamp(-1, 1)
 
 

@@ -104,7 +104,8 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ data
 
-    def _check_spaces(self) -> None:
+    def _check_spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        """The env's observation and action spaces, checked to be Box spaces."""
         if not isinstance(self.action_space, spaces.Box):
             raise DataError(
                 f"{type(self).__name__} supports only continuous (Box) action spaces, but the env has {self.action_space}: "
@@ -112,20 +113,23 @@ class OfflineAlgorithm(BaseAlgorithm):
             )
         if not isinstance(self.observation_space, spaces.Box):
             raise DataError(f"Only flat Box observation spaces are supported, got {self.observation_space}: flatten it first.")
+        return self.observation_space, self.action_space
 
     def _load_data(self) -> None:
         """Turn ``expert_data`` / ``imperfect_data`` into :class:`Transitions` and check them against the spaces."""
-        self._check_spaces()
+        observation_space, action_space = self._check_spaces()
+        if self.expert_data is None or self.imperfect_data is None:
+            raise ValueError(f"{type(self).__name__} needs expert_data and imperfect_data (Minari ids, arrays, ...).")
         expert = load_transitions(self.expert_data, source=SOURCE_EXPERT)
         unlabelled = expert.source == SOURCE_UNKNOWN
         if unlabelled.any():  # a new container: a caller's own Transitions keep their labels
             expert = replace(expert, source=np.where(unlabelled, SOURCE_EXPERT, expert.source))
         self.expert_data = expert
         self.imperfect_data = load_transitions(self.imperfect_data, source=SOURCE_UNKNOWN)
-        obs_dim = int(np.prod(self.observation_space.shape))
-        act_dim = int(np.prod(self.action_space.shape))
-        low, high = self.action_space.low.reshape(-1), self.action_space.high.reshape(-1)
-        for role, data in (("expert_data", self.expert_data), ("imperfect_data", self.imperfect_data)):
+        obs_dim = int(np.prod(observation_space.shape))
+        act_dim = int(np.prod(action_space.shape))
+        low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
+        for role, data in (("expert_data", expert), ("imperfect_data", self.imperfect_data)):
             if (data.obs_dim, data.action_dim) != (obs_dim, act_dim):
                 raise DataError(
                     f"{role} has observations of dim {data.obs_dim} and actions of dim {data.action_dim}, but the env has "
@@ -138,22 +142,30 @@ class OfflineAlgorithm(BaseAlgorithm):
                     "the data were recorded in another env or with other action units."
                 )
 
+    def _loaded_data(self) -> tuple[Transitions, Transitions]:
+        """(D^E, D^I) once loaded; a clear error before."""
+        if not isinstance(self.expert_data, Transitions) or not isinstance(self.imperfect_data, Transitions):
+            raise ValueError("No data loaded: pass expert_data= and imperfect_data= to the constructor or to load().")
+        return self.expert_data, self.imperfect_data
+
     @property
     def union_data(self) -> Transitions:
         """D^U = D^E united with D^I."""
-        assert isinstance(self.expert_data, Transitions) and isinstance(self.imperfect_data, Transitions)
-        return self.expert_data.concatenate(self.imperfect_data)
+        expert, imperfect = self._loaded_data()
+        return expert.concatenate(imperfect)
 
     def _normalizer_statistics(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         if self.normalize_observations is None:
             return None, None
-        data = {"imperfect": self.imperfect_data, "expert": self.expert_data}.get(self.normalize_observations)
+        expert, imperfect = self._loaded_data()
+        data = {"imperfect": imperfect, "expert": expert}.get(self.normalize_observations)
         obs = self.union_data.observations if data is None else data.observations
         return obs.mean(axis=0), obs.std(axis=0)
 
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
-        self.expert_buffer = TransitionBuffer(self.policy.network_layout(self.expert_data), self.device)
+        expert, _ = self._loaded_data()
+        self.expert_buffer = TransitionBuffer(self.policy.network_layout(expert), self.device)
         self.union_buffer = TransitionBuffer(self.policy.network_layout(self.union_data), self.device)
 
     # ------------------------------------------------------------------ model

@@ -33,6 +33,7 @@ def mlp(
     layers = create_mlp(input_dim, output_dim, net_arch, activation_fn)
     if not bias:
         last = layers[-1]
+        assert isinstance(last, nn.Linear)
         layers[-1] = nn.Linear(last.in_features, last.out_features, bias=False)
     return nn.Sequential(*layers)
 
@@ -67,7 +68,7 @@ class SquashedGaussianActor(nn.Module):
         """Mean and log-std of the pre-tanh Gaussian: obs (B, D) -> two (B, A)."""
         latent = self.latent(obs)
         mean = self.mu(latent).clamp(MEAN_MIN, MEAN_MAX)
-        log_std = self.log_std(latent) if isinstance(self.log_std, nn.Linear) else self.log_std.expand_as(mean)
+        log_std = self.log_std.expand_as(mean) if isinstance(self.log_std, nn.Parameter) else self.log_std(latent)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def log_prob(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -135,6 +136,8 @@ class OfflinePolicy(BasePolicy):
     """
 
     net_keys: tuple[str, ...] = ("pi",)
+    obs_mean: th.Tensor  # (obs_dim,) buffer
+    obs_std: th.Tensor  # (obs_dim,) buffer
 
     def __init__(
         self,
