@@ -219,7 +219,7 @@ class DemoDICE(OfflineAlgorithm):
 
     def _discriminator_terms(self, expert: TransitionBatch, union: TransitionBatch) -> DiscriminatorTerms:
         """Eq. 13 with its gradient penalty on one expert and one union batch; records the discriminator's figures."""
-        terms = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty)
+        terms = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty, self.rng)
         for key, value in terms.figures().items():
             self._record(key, value)
         return terms
@@ -237,8 +237,8 @@ class DemoDICE(OfflineAlgorithm):
         if self.nu_gradient_penalty > 0:
             # Penalty at union states and expert/union interpolations of s and s'; nu(s) is read off the same pass.
             interpolations = [
-                interpolate(expert.observations, union.observations),
-                interpolate(expert.next_observations, union.next_observations),
+                interpolate(expert.observations, union.observations, self.rng),
+                interpolate(expert.next_observations, union.next_observations, self.rng),
             ]
             points = th.cat([points, *interpolations]).requires_grad_(True)
         nu_points = nu(points)

@@ -106,7 +106,7 @@ class ISWBC(OfflineAlgorithm):
         for _ in range(gradient_steps):
             expert = self.expert_buffer.sample(batch_size)
             union = self.union_buffer.sample(batch_size)
-            disc = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty)
+            disc = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty, self.rng)
             weights = self._importance_weights(disc.union_logits)
             actor_loss = self._actor_loss(union, weights)
             # the networks are disjoint and the weights detached: one backward pass serves both
