@@ -15,9 +15,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
-    discriminator_accuracy,
-    discriminator_objective,
     discriminator_reward,
+    discriminator_step,
     weighted_log_likelihood,
 )
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
@@ -44,7 +43,7 @@ class ISWBC(OfflineAlgorithm):
     NeurIPS 2023, https://arxiv.org/abs/2301.11687), beyond the DemoDICE paper.
 
     Each step trains, from the same pre-update parameters, the discriminator by Eq. 13 with a WGAN-GP penalty (the
-    shared :func:`~sb3_demodice.common.losses.discriminator_objective`) and the actor by BC on a union batch weighted
+    shared :func:`~sb3_demodice.common.losses.discriminator_step`) and the actor by BC on a union batch weighted
     with the discriminator's current c / (1 - c).
 
     :param policy: ``"MlpPolicy"`` or an :class:`ISWBCPolicy` subclass
@@ -61,6 +60,9 @@ class ISWBC(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: ISWBCPolicy
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor", "discriminator")
+    discriminator_optimizer: th.optim.Optimizer
+    discriminator_lr_schedule: Schedule
 
     def __init__(
         self,
@@ -89,7 +91,9 @@ class ISWBC(OfflineAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._make_optimizer("discriminator", self.policy.discriminator.parameters(), self.discriminator_learning_rate)
+        self.discriminator_optimizer, self.discriminator_lr_schedule = self._make_optimizer(
+            self.policy.discriminator.parameters(), self.discriminator_learning_rate
+        )
 
     def _importance_weights(self, union_logits: th.Tensor) -> th.Tensor:
         return importance_weights(union_logits, self.weight_threshold)
@@ -102,24 +106,13 @@ class ISWBC(OfflineAlgorithm):
         for _ in range(gradient_steps):
             expert = self.expert_buffer.sample(batch_size)
             union = self.union_buffer.sample(batch_size)
-            disc = discriminator_objective(
-                lambda x: self.policy.discriminator.net(x).squeeze(-1),
-                th.cat([expert.observations, expert.actions], dim=1),
-                th.cat([union.observations, union.actions], dim=1),
-                self.discriminator_gradient_penalty,
-                self.rng,
-            )
+            disc = discriminator_step(self.policy.discriminator, expert, union, self.discriminator_gradient_penalty, self.rng)
             weights = self._importance_weights(disc.union_logits)
             actor_loss = self._actor_loss(union, weights)
             # the networks are disjoint and the weights detached: one backward pass serves both
-            self.discriminator_optimizer.zero_grad(set_to_none=True)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            (disc.loss + actor_loss).backward()
-            self.discriminator_optimizer.step()
-            self.actor_optimizer.step()
+            self._optimize(disc.loss + actor_loss, "discriminator", "actor")
             self._record("train/actor_loss", actor_loss)
-            self._record("train/discriminator_loss", disc.cross_entropy)
-            self._record("train/discriminator_grad_penalty", disc.grad_penalty)
-            self._record("train/discriminator_accuracy", discriminator_accuracy(disc.expert_logits, disc.union_logits))
+            for key, value in disc.figures().items():
+                self._record(key, value)
             self._record("train/w_mean", weights.mean())
             self._record("train/w_max", weights.max())
