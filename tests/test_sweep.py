@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
@@ -10,7 +19,19 @@ import pytest
 
 pytest.importorskip("rl_zoo3")
 
-from sb3_demodice.zoo.sweep import RunSpec, Sweep, grid, parse_seeds, run_sweep
+from sb3_demodice.zoo.sweep import (
+    RAY_FORWARDED_ENV,
+    Progress,
+    RunSpec,
+    Sweep,
+    _run_ray,
+    grid,
+    missing_on_nodes,
+    parse_seeds,
+    ray_runtime_env,
+    run_one,
+    run_sweep,
+)
 
 
 def tiny_grid(ids: dict[str, str], seeds: list[int], algos: tuple[str, ...] = ("bc@beta=1",)) -> list[RunSpec]:
@@ -78,3 +99,114 @@ def test_ray_backend_on_a_local_instance(tmp_path: Path, pendulum_datasets: dict
     sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")
     (path,) = run_sweep(sweep, backend="ray", workers=1)
     assert json.loads(path.read_text())["eval"]["timesteps"] == [50, 100]
+
+
+def test_run_device_progress_and_the_ray_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert RunSpec("bc", "Pendulum-v1", "M1", 0).device == "auto"
+    assert RunSpec("bc@device=cuda", "Pendulum-v1", "M1", 0).device == "cuda"
+    assert RunSpec("bc", "Pendulum-v1", "M1", 0, params=("device:'cuda:1'",)).device == "cuda:1"
+    progress = Progress(3, finished_before=1)
+    assert progress.step().startswith("1/3 done, 2 to do, ETA ")
+    progress.step()
+    assert progress.step() == "3/3 done, 0 to do"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "datasets")
+    monkeypatch.delenv("SB3_DEMODICE_CACHE")
+    assert ray_runtime_env() == {"env_vars": {"MINARI_DATASETS_PATH": str(tmp_path / "datasets")}}
+
+
+def test_nodes_without_the_drivers_datasets_are_named() -> None:
+    driver = {"node": "driver", "path": "/data/minari", "datasets": ["a/b/expert-v0", "a/b/random-v0"]}
+    same = {"node": "n1", "path": "/data/minari", "datasets": ["a/b/expert-v0", "a/b/random-v0", "c/d/x-v0"]}
+    assert missing_on_nodes(driver, [same]) is None
+    bare = {"node": "n2", "path": "/root/.minari/datasets", "datasets": []}
+    error = missing_on_nodes(driver, [same, bare])
+    assert "node n2: ['a/b/expert-v0', 'a/b/random-v0'] not under /root/.minari/datasets" in error
+    assert "n1" not in error and "MINARI_DATASETS_PATH" in error
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ray_head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A Ray head started as its own process (`ray start --head --block`), on loopback only, stopped afterwards.
+
+    It gets this environment without the data variables, as a cluster started elsewhere would: the sweep must pass
+    them itself. Ray replaces 127.0.0.1 by the machine's address unless its cluster mode is off (head and driver).
+    """
+    ray = pytest.importorskip("ray")
+    import ray._private.ray_constants as ray_constants
+
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths have a length limit
+    port = _free_port()
+    ports = ("--object-manager-port", "--node-manager-port", "--ray-client-server-port", "--dashboard-agent-listen-port",
+             "--dashboard-agent-grpc-port", "--runtime-env-agent-port", "--metrics-export-port")  # fmt: skip
+    command = [
+        "ray", "start", "--head", "--block", "--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--port", str(port),
+        "--include-dashboard", "false", "--disable-usage-stats", "--temp-dir", temp_dir,
+        *(arg for name in ports for arg in (name, str(_free_port()))),
+    ]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in RAY_FORWARDED_ENV}
+    env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    log = Path(temp_dir) / "head.log"
+    head = subprocess.Popen(command, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        deadline = time.time() + 240
+        while "Ray runtime started" not in log.read_text():
+            if head.poll() is not None or time.time() > deadline:
+                pytest.fail(f"The Ray head did not start:\n{log.read_text()[-3000:]}")
+            time.sleep(1)
+        yield f"127.0.0.1:{port}"
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(30)
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def _dies_the_first_time(spec: RunSpec, log_folder: str, last_k: int) -> dict:
+    """run_one, after killing its own worker once (a lost task); the marker counts the attempts."""
+    marker = Path(log_folder) / "attempts"
+    attempts = int(marker.read_text()) + 1 if marker.exists() else 1
+    marker.write_text(str(attempts))
+    if attempts == 1:
+        os._exit(1)
+    return run_one(spec, log_folder, last_k)
+
+
+@pytest.mark.slow
+def test_ray_sweep_against_a_separately_started_head(ray_head: str, tmp_path: Path, pendulum_datasets, capsys) -> None:
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+    sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")
+    (path,) = run_sweep(sweep, backend="ray", address=ray_head)
+    assert json.loads(path.read_text())["eval"]["timesteps"] == [50, 100]
+    assert "1/1 done, 0 to do" in capsys.readouterr().out
+    # a task whose worker dies is run again
+    sweep = Sweep(tiny_grid(pendulum_datasets, [1]), tmp_path / "results", tmp_path / "logs-retry")
+    sweep.log_folder = sweep.log_folder.resolve()
+    (path,) = _run_ray(sweep, sweep.pending(), 1, ray_head, 2, Progress(1), run=_dies_the_first_time)
+    assert (sweep.log_folder / "attempts").read_text() == "2" and path.is_file()
+
+
+@pytest.mark.slow
+def test_ray_sweep_refuses_nodes_that_do_not_see_the_datasets(ray_head: str, tmp_path, pendulum_datasets, monkeypatch):
+    # the driver has datasets under a path the workers are not told about: the check names the node and the fix
+    monkeypatch.setattr("sb3_demodice.zoo.sweep.ray_runtime_env", lambda: {})
+    sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")
+    with pytest.raises(RuntimeError, match=r"(?s)do not see the datasets.*test/pendulum/expert-v0.*MINARI_DATASETS_PATH"):
+        run_sweep(sweep, backend="ray", address=ray_head)
+    assert not any(sweep.results_dir.glob("*.json")) if sweep.results_dir.exists() else True

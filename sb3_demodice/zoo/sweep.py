@@ -2,7 +2,12 @@
 
 A run is finished when its JSON exists with the same spec, so an interrupted sweep resumes where it stopped.
 Runs execute in a local process pool or as Ray tasks; either way the worker returns the result and the driver
-writes the JSON, so a Ray cluster needs no shared filesystem (each rl-zoo log folder stays where its run ran).
+writes the JSON (each rl-zoo log folder stays where its run ran). On Ray, the driver's ``MINARI_DATASETS_PATH``
+and ``SB3_DEMODICE_CACHE`` reach every worker through the job's ``runtime_env``; the datasets themselves are read
+on each node, so before any run starts every node is checked to hold the driver's datasets (a shared filesystem,
+or a copy per node), with an error naming the node and what it lacks otherwise. A run asking for a CUDA device
+requests one GPU; a run whose worker dies is retried (``max_retries``). The driver prints each finished run with
+the count done, to do and an ETA.
 
 An algorithm entry may carry constructor overrides after ``@``: ``bc@beta=0.25`` is BC(beta=0.25), its label in
 plots and tables; ``bc@beta=0@batch_size=128`` sets two. This is how the paper's five BC(beta) settings share one
@@ -14,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import json
+import os
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -26,7 +32,11 @@ import numpy as np
 import yaml
 
 from sb3_demodice.common.extras import require
+from sb3_demodice.data.storage import datasets_root
 from sb3_demodice.zoo.safe_yaml import load_zoo_yaml
+
+#: Environment variables a Ray worker takes from the driver (a separately started cluster does not inherit them).
+RAY_FORWARDED_ENV = ("MINARI_DATASETS_PATH", "SB3_DEMODICE_CACHE")
 
 #: Final score: mean over this many last evaluations (one 10-episode evaluation is noisy).
 LAST_K = 3
@@ -76,6 +86,13 @@ class RunSpec:
     def name(self) -> str:
         """File-name-safe run id: ``bc@beta=0.25__Pendulum-v1__M3__seed0``."""
         return f"{self.algo}__{self.env}__{self.task}__seed{self.seed}".replace("/", "_")
+
+    @property
+    def device(self) -> str:
+        """The ``device`` the run asks for through its overrides or ``params`` (``"auto"`` if none)."""
+        params = dict(item.split(":", 1) for item in self.params if ":" in item)
+        value = self.overrides.get("device", params.get("device", "auto"))
+        return str(yaml.safe_load(value) if isinstance(value, str) else value)
 
     def zoo_argv(self, log_folder: Path) -> list[str]:
         """The rl_zoo3 ``train`` arguments of this run."""
@@ -227,12 +244,16 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
     return result
 
 
-def run_sweep(sweep: Sweep, backend: str = "local", workers: int = 1, address: str | None = None) -> list[Path]:
+def run_sweep(
+    sweep: Sweep, backend: str = "local", workers: int = 1, address: str | None = None, max_retries: int = 2
+) -> list[Path]:
     """Run the pending runs of ``sweep``; returns the JSON files written.
 
-    :param backend: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (one task per run, one CPU each)
+    :param backend: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (one task per run, one CPU each, and
+        one GPU for a run whose ``device`` is CUDA)
     :param workers: local pool size; for Ray without ``address``, the CPUs of the local instance it starts
-    :param address: a Ray cluster address (``"auto"``, ``"ray://host:10001"``); None starts a local instance
+    :param address: a Ray cluster address (``"auto"``, ``"127.0.0.1:6379"``); None starts a local instance
+    :param max_retries: Ray: how often a run whose worker or node died is started again
     """
     require("zoo", "rl_zoo3")
     sweep.log_folder = sweep.log_folder.resolve()  # workers may run elsewhere than the driver's folder
@@ -241,37 +262,127 @@ def run_sweep(sweep: Sweep, backend: str = "local", workers: int = 1, address: s
         print(f"skip (finished): {name}")
     if not todo:
         return []
-    if backend == "ray":
-        return _run_ray(sweep, todo, workers, address)
-    if backend != "local":
+    if backend not in ("local", "ray"):
         raise ValueError(f"Unknown backend '{backend}': use 'local' or 'ray'.")
+    progress = Progress(len(todo), len(sweep.skipped))
+    print(f"sweep: {len(todo)} runs to do, {len(sweep.skipped)} finished before ({backend})", flush=True)
+    if backend == "ray":
+        return _run_ray(sweep, todo, workers, address, max_retries, progress)
     written = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(run_one, spec, sweep.log_folder, sweep.last_k): spec for spec in todo}
         for future in as_completed(futures):
-            written.append(_report(sweep, future.result()))
+            written.append(_report(sweep, future.result(), progress))
     return written
 
 
-def _run_ray(sweep: Sweep, todo: Sequence[RunSpec], workers: int, address: str | None) -> list[Path]:
+@dataclass
+class Progress:
+    """Runs done and to do, and an ETA from the mean wall time per finished run so far (parallel runs included)."""
+
+    total: int
+    finished_before: int = 0
+    done: int = 0
+    start: float = field(default_factory=time.perf_counter)
+
+    def step(self) -> str:
+        """Count one finished run; ``"3/12 done, 9 to do, ETA 4.5 min"``."""
+        self.done += 1
+        left = self.total - self.done
+        eta = (time.perf_counter() - self.start) / self.done * left
+        return f"{self.done}/{self.total} done, {left} to do" + (f", ETA {_duration(eta)}" if left else "")
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
+
+
+def ray_runtime_env() -> dict[str, Any]:
+    """The job's ``runtime_env``: the driver's data variables (:data:`RAY_FORWARDED_ENV`), as absolute paths."""
+    return {"env_vars": {name: str(Path(os.environ[name]).resolve()) for name in RAY_FORWARDED_ENV if os.environ.get(name)}}
+
+
+def local_datasets() -> dict[str, Any]:
+    """Where this process reads Minari datasets and which ids it finds there (what every Ray node must see)."""
+    import minari
+
+    return {"node": os.uname().nodename, "path": str(datasets_root()), "datasets": sorted(minari.list_local_datasets())}
+
+
+def missing_on_nodes(driver: dict[str, Any], nodes: Sequence[dict[str, Any]]) -> str | None:
+    """The error for nodes lacking some of the driver's datasets, or None when every node has them all."""
+    lines = [
+        f"  node {node['node']}: {sorted(set(driver['datasets']) - set(node['datasets']))} not under {node['path']}"
+        for node in nodes
+        if set(driver["datasets"]) - set(node["datasets"])
+    ]
+    if not lines:
+        return None
+    return (
+        f"The Ray workers do not see the datasets this driver has under {driver['path']}:\n" + "\n".join(lines) + "\n"
+        "Runs read their datasets on the node they run on: put the datasets on a filesystem every node shares and set "
+        "MINARI_DATASETS_PATH to it before starting the sweep (it is forwarded to the workers), or copy them to that "
+        "path on each node (`sb3-demodice collect` there)."
+    )
+
+
+def _check_ray_datasets(ray: Any) -> None:
+    """Ask one task on each alive node which datasets it sees; raise naming the nodes that lack the driver's."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    probe = ray.remote(num_cpus=0)(local_datasets)
+    nodes = [node["NodeID"] for node in ray.nodes() if node["Alive"] and node["Resources"].get("CPU", 0) > 0]
+    reports = ray.get(
+        [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n, soft=False)).remote() for n in nodes]
+    )
+    error = missing_on_nodes(local_datasets(), reports)
+    if error:
+        raise RuntimeError(error)
+
+
+def _run_ray(
+    sweep: Sweep, todo: Sequence[RunSpec], workers: int, address: str | None, max_retries: int, progress: Progress,
+    run: Any = None,
+) -> list[Path]:  # fmt: skip
+    """One Ray task per run; ``run`` replaces :func:`run_one` (tests make it fail on purpose)."""
     ray = require("ray", "ray")
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
+        ray.init(
+            address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False,
+            runtime_env=ray_runtime_env(),
+        )  # fmt: skip
     try:
-        remote = ray.remote(num_cpus=1)(run_one)
-        pending = [remote.remote(spec, str(sweep.log_folder), sweep.last_k) for spec in todo]
-        written = []
+        _check_ray_datasets(ray)
+        remote = ray.remote(run or run_one)
+        tasks = {
+            remote.options(
+                num_cpus=1, num_gpus=1 if spec.device.startswith("cuda") else 0, max_retries=max_retries, name=spec.name
+            ).remote(spec, str(sweep.log_folder), sweep.last_k): spec
+            for spec in todo
+        }
+        written, failed = [], []
+        pending = list(tasks)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            written.append(_report(sweep, ray.get(done[0])))
+            (done,), pending = ray.wait(pending, num_returns=1)
+            try:
+                written.append(_report(sweep, ray.get(done), progress))
+            except ray.exceptions.RayError as error:  # this run failed for good: report it, keep the others going
+                failed.append(tasks[done].name)
+                print(f"failed: {tasks[done].name} ({progress.step()}): {error}", flush=True)
+        if failed:
+            raise RuntimeError(f"{len(failed)} of {len(todo)} runs failed (the others are written): {failed}")
         return written
     finally:
         if started:
             ray.shutdown()
 
 
-def _report(sweep: Sweep, result: dict[str, Any]) -> Path:
+def _report(sweep: Sweep, result: dict[str, Any], progress: Progress) -> Path:
     path = sweep.write(result)
-    print(f"done: {result['name']}: normalized score {result['final_normalized_score']:.1f} ({result['seconds']:.0f} s)")
+    print(
+        f"done: {result['name']}: normalized score {result['final_normalized_score']:.1f} ({result['seconds']:.0f} s); "
+        f"{progress.step()}",
+        flush=True,
+    )
     return path
