@@ -544,3 +544,26 @@ def test_absorbing_reward_is_checked(pendulum_datasets: dict[str, str]) -> None:
     expert, imperfect = pendulum_task(pendulum_datasets)
     with pytest.raises(ValueError, match="absorbing_reward must be one of"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, absorbing_reward="zero")
+
+
+def test_scaled_discriminator_action_input(pendulum_datasets: dict[str, str], tmp_path: Any) -> None:
+    """``discriminator_action_input="scaled"``: c sees a / std_{D^I}(a); the paper's "raw" input is the default."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    kwargs: dict[str, Any] = {"batch_size": 16, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
+    raw = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **kwargs)
+    assert th.equal(raw.policy.discriminator.action_scale, th.ones(1))
+    scaled = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, discriminator_action_input="scaled", **kwargs)
+    actions = np.clip(imperfect.actions / 2.0, -1 + 1e-5, 1 - 1e-5)  # Pendulum's box is [-2, 2]
+    np.testing.assert_allclose(scaled.policy.discriminator.action_scale.numpy(), actions.std(axis=0) + 1e-3, rtol=1e-5)
+    obs, act = th.randn(4, scaled.policy.net_obs_dim), th.rand(4, 1) * 2 - 1
+    disc = scaled.policy.discriminator
+    np.testing.assert_allclose(
+        disc(obs, act).detach().numpy(), disc.net(th.cat([obs, act / disc.action_scale], 1)).squeeze(-1).detach().numpy()
+    )
+    scaled.learn(3, log_interval=0)
+    scaled.save(tmp_path / "scaled")
+    # the scale is not saved: a load with data recomputes it, a load for prediction does not need it
+    resumed = DemoDICE.load(tmp_path / "scaled", env="Pendulum-v1", expert_data=expert, imperfect_data=imperfect)
+    assert th.equal(resumed.policy.discriminator.action_scale, disc.action_scale)
+    with pytest.raises(ValueError, match="discriminator_action_input must be one of"):
+        DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, discriminator_action_input="std")

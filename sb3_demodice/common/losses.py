@@ -139,8 +139,8 @@ def discriminator_step(
     """
     return discriminator_objective(
         discriminator.logits,
-        th.cat([expert.observations, expert.actions], dim=1),
-        th.cat([union.observations, union.actions], dim=1),
+        discriminator.inputs(expert.observations, expert.actions),
+        discriminator.inputs(union.observations, union.actions),
         grad_penalty_coef,
         generator,
     )

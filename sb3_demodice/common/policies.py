@@ -102,18 +102,29 @@ class StateValue(nn.Module):
 
 
 class Discriminator(nn.Module):
-    """c(s, a) as a logit: obs (B, D), actions (B, A) -> (B,); c = sigmoid(logit). The last layer has no bias."""
+    """c(s, a) as a logit: obs (B, D), actions (B, A) -> (B,); c = sigmoid(logit). The last layer has no bias.
+
+    Its input is concat(s, a / action_scale); ``action_scale`` (A,) is 1 unless the algorithm sets it from its data
+    (not saved: it is recomputed from the data whenever there are data to train on).
+    """
+
+    action_scale: th.Tensor  # (A,) buffer
 
     def __init__(self, input_dim: int, action_dim: int, net_arch: list[int], activation_fn: type[nn.Module]) -> None:
         super().__init__()
         self.net = mlp(input_dim + action_dim, 1, net_arch, activation_fn, bias=False)
+        self.register_buffer("action_scale", th.ones(action_dim), persistent=False)
+
+    def inputs(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The network's input concat(s, a / action_scale): (B, D), (B, A) -> (B, D + A)."""
+        return th.cat([obs, actions / self.action_scale], dim=-1)
 
     def logits(self, inputs: th.Tensor) -> th.Tensor:
-        """c as a logit on already concatenated inputs concat(s, a): (B, D + A) -> (B,)."""
+        """c as a logit on inputs from :meth:`inputs`: (B, D + A) -> (B,)."""
         return self.net(inputs).squeeze(-1)
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return self.logits(th.cat([obs, actions], dim=-1))
+        return self.logits(self.inputs(obs, actions))
 
 
 class OfflinePolicy(BasePolicy):
@@ -216,6 +227,10 @@ class OfflinePolicy(BasePolicy):
             obs = th.cat([obs, th.zeros(len(obs), 1, device=obs.device)], dim=1)
         return obs
 
+    def net_action(self, actions: np.ndarray) -> np.ndarray:
+        """Env actions (N, A) as the networks see them: scaled to [-1, 1], clipped to +-(1 - ACTION_EPS)."""
+        return np.clip(self.scale_action(actions), -1 + ACTION_EPS, 1 - ACTION_EPS)
+
     @th.no_grad()
     def network_layout(self, data: Transitions) -> Transitions:
         """``data`` as the networks train on it, in new arrays (``data`` is left as it is).
@@ -230,7 +245,7 @@ class OfflinePolicy(BasePolicy):
 
         net_data = Transitions(
             observations=layout(data.observations),
-            actions=np.clip(self.scale_action(data.actions), -1 + ACTION_EPS, 1 - ACTION_EPS),
+            actions=self.net_action(data.actions),
             next_observations=layout(data.next_observations),
             rewards=data.rewards.copy(),
             terminations=data.terminations.copy(),

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
@@ -24,7 +25,7 @@ from sb3_demodice.common.losses import (
 )
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.data.loader import DataSource
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, Transitions
 from sb3_demodice.demodice.policies import DemoDICEPolicy, MlpPolicy
 
 
@@ -47,6 +48,10 @@ def advantage(
 
 #: Where the absorbing state's reward comes from (see :class:`DemoDICE`).
 ABSORBING_REWARDS = ("exact", "discriminator")
+#: The discriminator's action input (see :class:`DemoDICE`).
+DISCRIMINATOR_ACTION_INPUTS = ("raw", "scaled")
+#: Added to the action standard deviations of ``discriminator_action_input="scaled"``, as to the observations'.
+ACTION_SCALE_EPS = 1e-3
 
 
 def absorbing_log_ratio(expert_absorbing: th.Tensor, union_absorbing: th.Tensor) -> float:
@@ -130,6 +135,9 @@ class DemoDICE(OfflineAlgorithm):
     :param nu_gradient_penalty: coefficient of the squared gradient norm of nu (paper and official code 1e-4)
     :param pretrain_discriminator_steps: train c alone for this many first updates, then freeze it (0: joint)
     :param absorbing_reward: ``"exact"`` (the absorbing state's r from frequencies) or ``"discriminator"`` (from c)
+    :param discriminator_action_input: ``"raw"`` (the paper: c sees concat(s, a)) or ``"scaled"`` (a departure, an
+        option: c sees each action dimension divided by its standard deviation in D^I, so actions weigh in c and in
+        its gradient penalty as much as the normalised states do)
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
     """
@@ -159,6 +167,7 @@ class DemoDICE(OfflineAlgorithm):
         nu_gradient_penalty: float = 1e-4,
         pretrain_discriminator_steps: int = 0,
         absorbing_reward: str = "exact",
+        discriminator_action_input: str = "raw",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -168,6 +177,10 @@ class DemoDICE(OfflineAlgorithm):
             raise ValueError("Gradient penalty coefficients and pretrain_discriminator_steps must be >= 0.")
         if absorbing_reward not in ABSORBING_REWARDS:
             raise ValueError(f"absorbing_reward must be one of {ABSORBING_REWARDS}, got {absorbing_reward!r}.")
+        if discriminator_action_input not in DISCRIMINATOR_ACTION_INPUTS:
+            raise ValueError(
+                f"discriminator_action_input must be one of {DISCRIMINATOR_ACTION_INPUTS}, got {discriminator_action_input!r}."
+            )
         super().__init__(
             policy, env, expert_data, imperfect_data, learning_rate, batch_size, _init_setup_model=_init_setup_model, **kwargs
         )
@@ -179,6 +192,7 @@ class DemoDICE(OfflineAlgorithm):
         self.nu_gradient_penalty = nu_gradient_penalty
         self.pretrain_discriminator_steps = pretrain_discriminator_steps
         self.absorbing_reward = absorbing_reward
+        self.discriminator_action_input = discriminator_action_input
         self._absorbing_log_ratio = math.nan
         self._weight_sums: th.Tensor | None = None
         if _init_setup_model:
@@ -191,6 +205,9 @@ class DemoDICE(OfflineAlgorithm):
             self.policy.discriminator.parameters(), self.discriminator_learning_rate
         )
         self._weight_sums = None
+        if self.discriminator_action_input == "scaled" and isinstance(self.imperfect_data, Transitions):
+            scale = self.policy.net_action(self.imperfect_data.actions).astype(np.float64).std(axis=0) + ACTION_SCALE_EPS
+            self.policy.discriminator.action_scale.copy_(th.as_tensor(scale, dtype=th.float32))
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_weight_sums", "_absorbing_log_ratio"]
