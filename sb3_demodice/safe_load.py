@@ -20,11 +20,12 @@ import sys
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound=BaseAlgorithm)
@@ -119,7 +120,7 @@ def _schedule(fields: dict[str, Any]) -> FloatSchedule | None:
     for pattern, build in _SCHEDULES.items():
         match = pattern.fullmatch(text) if isinstance(text, str) else None
         if match:
-            return FloatSchedule(build(match.groups()))
+            return FloatSchedule(cast(Schedule, build(match.groups())))
     return None
 
 

@@ -326,17 +326,22 @@ def _medium_policy(
     """The medium policy and how it was made: the scripted expert with random actions, or the training snapshot
     or random-action mixture of the trained expert closest to ``medium_score``."""
     space = gym.make(env_id).action_space
+    assert isinstance(space, gym.spaces.Box)  # check_env refused any other action space
     if algo == "scripted":
         medium = epsilon_random(policy, space, medium_epsilon, seed)
         return medium, f"the scripted expert with a uniform random action with probability {medium_epsilon}"
-    candidates: dict[str, Callable[[], BatchPolicyFn]] = {
-        f"training snapshot {path.name}": lambda path=path: model_policy(load_model(path, algo, env_id))
-        for path in (trained.snapshots if trained is not None else [])
+
+    def snapshot(path: Path) -> Callable[[], BatchPolicyFn]:
+        return lambda: model_policy(load_model(path, algo, env_id))
+
+    def mixture(eps: float) -> Callable[[], BatchPolicyFn]:
+        return lambda: epsilon_random(policy, space, eps, seed)
+
+    candidates = {
+        f"training snapshot {path.name}": snapshot(path) for path in (trained.snapshots if trained is not None else [])
     }
     for eps in MEDIUM_EPSILONS:
-        candidates[f"the expert with a uniform random action with probability {eps}"] = lambda eps=eps: epsilon_random(
-            policy, space, eps, seed
-        )
+        candidates[f"the expert with a uniform random action with probability {eps}"] = mixture(eps)
     return closest_to_score(candidates, env_id, refs, medium_score, seed + _SEED_OFFSETS["snapshot_eval"])
 
 

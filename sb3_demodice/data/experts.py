@@ -11,6 +11,7 @@ import numpy as np
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_demodice.data.transitions import DataError
 
@@ -160,7 +161,7 @@ def save_checkpoint(model: BaseAlgorithm, work_dir: Path, recorder: TransitionRe
     (work_dir / "snapshots").mkdir(parents=True, exist_ok=True)
     model.save(work_dir / "snapshots" / f"step_{model.num_timesteps}.zip")
     model.save(work_dir / "checkpoint.zip")
-    if hasattr(model, "replay_buffer"):
+    if isinstance(model, OffPolicyAlgorithm):
         model.save_replay_buffer(work_dir / "checkpoint_replay_buffer.pkl")
     recorder.save(work_dir / "checkpoint_recording.npz")
     (work_dir / "checkpoint.json").write_text(json.dumps({"num_timesteps": model.num_timesteps}))
@@ -211,11 +212,14 @@ def refill_replay_buffer(model: BaseAlgorithm, recording: list[RecordedEpisode])
     step is a termination or a timeout (SB3 masks out a timeout's ``done``, so an episode still running when
     training stopped is bootstrapped, as it would have been).
     """
+    if not isinstance(model, OffPolicyAlgorithm) or model.replay_buffer is None:
+        raise TypeError(f"{type(model).__name__} has no replay buffer to refill.")
+    buffer = model.replay_buffer
     for episode in recording:
         last = len(episode.actions) - 1
         for t, action in enumerate(episode.actions):
             done = t == last
-            model.replay_buffer.add(
+            buffer.add(
                 episode.observations[t][None],
                 episode.observations[t + 1][None],
                 model.policy.scale_action(action[None]),
@@ -255,7 +259,7 @@ def train_expert(
     start = time.perf_counter()
     if (work_dir / "checkpoint.json").exists():  # an interrupted run, first or continued
         model = load_model(work_dir / "checkpoint.zip", algo, env_id)
-        if (work_dir / "checkpoint_replay_buffer.pkl").exists():
+        if isinstance(model, OffPolicyAlgorithm) and (work_dir / "checkpoint_replay_buffer.pkl").exists():
             model.load_replay_buffer(work_dir / "checkpoint_replay_buffer.pkl")
         recorder = TransitionRecorder(TransitionRecorder.load(work_dir / "checkpoint_recording.npz"))
         print(f"Resuming {algo.upper()} on {env_id} from step {model.num_timesteps} ({work_dir})")
@@ -269,7 +273,7 @@ def train_expert(
                 print(f"WARNING: {total_timesteps} steps were asked for, but without recording.npz the run cannot go on.")
             return TrainedExpert(model, recording, _snapshots(work_dir), 0.0)
         print(f"Training the expert in {work_dir} on from step {model.num_timesteps} to {total_timesteps}")
-        if hasattr(model, "replay_buffer"):  # the finished run kept no buffer: rebuild it from the recording
+        if isinstance(model, OffPolicyAlgorithm):  # the finished run kept no buffer: rebuild it from the recording
             model = load_model(work_dir / "expert.zip", algo, env_id, buffer_size=max(total_timesteps, 1))
             refill_replay_buffer(model, recording)
         recorder = TransitionRecorder(recording)

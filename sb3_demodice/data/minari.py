@@ -6,7 +6,7 @@ import hashlib
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -143,6 +143,6 @@ def minari_transitions(
         if use_cache:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, **arrays)
+            np.savez(tmp, **cast(dict[str, Any], arrays))
             os.replace(tmp, path)  # atomic: a reader never sees half a file
     return Transitions(**arrays, source=np.full(len(arrays["actions"]), source, dtype=np.int8))

@@ -272,7 +272,7 @@ def register() -> None:
         rl_zoo3.ALGOS[name] = algorithm_class(name)
     rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER.update(HYPERPARAMS_SAMPLER)
     rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER.update(HYPERPARAMS_CONVERTER)
-    rl_zoo3.train.ExperimentManager = OfflineExperimentManager
+    rl_zoo3.train.ExperimentManager = OfflineExperimentManager  # type: ignore[misc]  # rl_zoo3 looks the class up here
 
 
 @contextmanager
