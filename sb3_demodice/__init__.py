@@ -1,5 +1,6 @@
 """sb3-demodice: offline imitation from few expert and many imperfect demonstrations, on Stable-Baselines3."""
 
+from sb3_demodice.algorithms import ALGORITHMS
 from sb3_demodice.bc import BC
 from sb3_demodice.bcnd import BCND
 from sb3_demodice.common.offline_algorithm import NonFiniteError, OfflineAlgorithm
@@ -12,6 +13,7 @@ from sb3_demodice.valuedice import ValueDICE
 __version__ = "0.1.0"
 
 __all__ = [
+    "ALGORITHMS",
     "BC",
     "BCND",
     "ISWBC",

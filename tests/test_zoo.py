@@ -17,7 +17,9 @@ optuna = pytest.importorskip("optuna")
 
 from optuna.storages.journal import JournalFileBackend  # noqa: E402
 
+from sb3_demodice.algorithms import ALGORITHMS  # noqa: E402
 from sb3_demodice.cli import main  # noqa: E402
+from sb3_demodice.data.loader import load_transitions  # noqa: E402
 from sb3_demodice.data.tasks import normalized_score  # noqa: E402
 
 TINY = {"n_timesteps": 200, "policy": "MlpPolicy", "batch_size": 64, "policy_kwargs": "dict(net_arch=[32])"}
@@ -130,7 +132,7 @@ def test_task_on_the_command_line_replaces_the_config_data(tmp_path: Path, pendu
     assert config["task"] == "M1" and "expert_data" not in config
 
 
-@pytest.mark.parametrize("algo", ["demodice", "valuedice", "bcnd", "bc", "iswbc"])
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_every_zoo_config_trains(algo: str, tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
     """The shipped zoo_configs/<algo>.yml Pendulum-v1 entry builds and trains its algorithm (tiny nets, 40 steps)."""
     overrides = [task_kwargs(pendulum_datasets), "policy_kwargs:dict(net_arch=[16])", "batch_size:32"]
@@ -205,3 +207,72 @@ def test_score_reference_follows_the_task_data() -> None:
     assert score_reference("Hopper-v5", {"expert_data": "mujoco/hopper/expert-v0"}) == {
         "env_or_dataset": "mujoco/hopper/expert-v0"
     }
+
+
+def test_help_shows_the_data_flags_and_the_forwarded_rl_zoo_flags(capsys: pytest.CaptureFixture[str]) -> None:
+    for command, flags in (("train", ["--expert-data", "--imperfect-data", "-n", "--eval-freq", "--seed", "-f"]),
+                           ("enjoy", ["--no-render", "-n", "--load-best"])):  # fmt: skip
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = capsys.readouterr().out
+        assert all(f" {flag} " in text.replace("\n", " ") for flag in flags), (command, text)
+
+
+def test_a_short_run_with_the_default_eval_freq_is_evaluated(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
+    """Without --eval-freq a run is evaluated DEFAULT_EVALUATIONS times, so `plot` has a curve to draw."""
+    from sb3_demodice.zoo.commands import DEFAULT_EVALUATIONS, default_eval_freq
+
+    assert default_eval_freq(2000) == 400 and default_eval_freq(10**6) == 10_000
+    conf = write_config(
+        tmp_path / "bc.yml", expert_data=pendulum_datasets["expert"], imperfect_data=pendulum_datasets["random"]
+    )
+    argv = ["train", "--algo", "bc", "--env", "Pendulum-v1", "-conf", conf, "-f", str(tmp_path), "-n", "50"]
+    assert main([*argv, "--eval-episodes", "1", "--seed", "0", "--num-threads", "1"]) == 0
+    with np.load(tmp_path / "bc" / "Pendulum-v1_1" / "evaluations.npz") as data:
+        assert data["timesteps"].tolist() == [10 * (i + 1) for i in range(DEFAULT_EVALUATIONS)]
+
+
+def test_own_data_on_the_command_line_replace_the_shipped_configs_task(
+    tmp_path: Path, pendulum_datasets: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    expert = tmp_path / "expert.npz"
+    data = load_transitions(pendulum_datasets["expert"])
+    np.savez(expert, observations=data.observations, actions=data.actions, next_observations=data.next_observations,
+             terminations=data.terminations, truncations=data.truncations)  # fmt: skip
+    argv = ["train", "--algo", "bc", "--env", "Pendulum-v1", "-f", str(tmp_path), "--expert-data", str(expert)]
+    fast = [
+        "-n",
+        "20",
+        "--eval-freq",
+        "-1",
+        "--seed",
+        "0",
+        "--num-threads",
+        "1",
+        "-params",
+        "policy_kwargs:dict(net_arch=[8])",
+    ]
+    assert main([*argv, "--imperfect-data", pendulum_datasets["random"], *fast]) == 0
+    config = yaml.load(
+        (tmp_path / "bc" / "Pendulum-v1_1" / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader
+    )
+    assert config["expert_data"] == str(expert) and config["imperfect_data"] == pendulum_datasets["random"]
+    assert "task" not in config and "task_kwargs" not in config
+    assert main([*argv, *fast]) == 2  # one of the two is not enough
+    assert "both --expert-data and --imperfect-data" in capsys.readouterr().err
+
+
+def test_plot_without_matplotlib_prints_the_install_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now raises ImportError
+    monkeypatch.delitem(sys.modules, "sb3_demodice.zoo.plots", raising=False)
+    with pytest.raises(SystemExit) as exit_:
+        main(["plot", str(tmp_path), "-o", str(tmp_path / "curves.png")])
+    assert isinstance(exit_.value.code, str) and "pip install 'sb3-demodice[plots]'" in exit_.value.code
+
+
+def test_every_registered_algorithm_has_a_sampler_and_a_shipped_config() -> None:
+    from sb3_demodice.zoo.experiment import SHIPPED_CONFIGS
+    from sb3_demodice.zoo.tuning import HYPERPARAMS_SAMPLER
+
+    assert set(HYPERPARAMS_SAMPLER) == set(ALGORITHMS)
+    assert {path.stem for path in SHIPPED_CONFIGS.glob("*.yml")} == set(ALGORITHMS)

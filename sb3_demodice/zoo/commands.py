@@ -2,8 +2,8 @@
 
 ``train``, ``enjoy`` and ``tune`` front rl_zoo3: the flags below are ours, every other flag goes to rl_zoo3 as is
 (``--seed``, ``-n``, ``--eval-freq``, ``--eval-episodes``, ``-tb``, ``-P``, ``-f``, ``--save-freq``, ``--n-trials``,
-``--storage``, ``--study-name``, ...). Nothing here imports rl_zoo3, optuna, ray or matplotlib until a command
-needs it; a missing extra exits with status 1 and the ``pip install`` line.
+``--storage``, ``--study-name``, ...; the common ones are listed in ``--help``). Nothing here imports rl_zoo3, optuna,
+ray or matplotlib until a command needs it; a missing extra exits with status 1 and the ``pip install`` line.
 """
 
 from __future__ import annotations
@@ -12,14 +12,29 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
-from sb3_demodice.common.extras import MissingExtraError
+from sb3_demodice.algorithms import ALGORITHMS
+from sb3_demodice.common.extras import MissingExtraError, require
+from sb3_demodice.data.transitions import DataError
 
-ZOO_ALGOS = "demodice, valuedice, bcnd, bc, iswbc"
+#: rl_zoo3 flags a user reaches for first, shown in ``--help`` (every other rl_zoo3 flag is forwarded too).
+FORWARDED = {
+    "train": "--seed S  -f LOG_FOLDER  --eval-episodes E  -tb TB_FOLDER  --save-freq K  --num-threads T  --device D",
+    "enjoy": "-n N (env steps)  --no-render  --exp-id ID  --load-best  --deterministic  --seed S",
+    "tune": "--n-trials T  --n-jobs J  --sampler {tpe,random}  --storage URL  --study-name NAME  --seed S",
+}
+
+#: Evaluations a run gets when ``--eval-freq`` is not given (at most one per 10k steps, the paper's).
+DEFAULT_EVALUATIONS = 5
 
 
 def _zoo_parser(subparsers: argparse._SubParsersAction, name: str, help_: str) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(name, help=help_, description=f"{help_}. Unknown flags are passed to rl_zoo3.")
-    parser.add_argument("--algo", required=True, help=ZOO_ALGOS)
+    parser = subparsers.add_parser(
+        name,
+        help=help_,
+        description=f"{help_}. Flags not listed here are passed to rl_zoo3.",
+        epilog=f"rl_zoo3 flags passed on as they are, e.g.: {FORWARDED[name]}",
+    )
+    parser.add_argument("--algo", required=True, choices=list(ALGORITHMS), help="the algorithm (zoo_configs/<algo>.yml)")
     parser.add_argument("--env", required=True, help="gymnasium id, e.g. Pendulum-v1")
     parser.set_defaults(forward_args=True)
     return parser
@@ -27,15 +42,45 @@ def _zoo_parser(subparsers: argparse._SubParsersAction, name: str, help_: str) -
 
 def _data_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", help="the paper's task (M1-M3, I1-I3, RB); replaces the config's data keys")
-    parser.add_argument("-conf", "--conf-file", help="rl-zoo YAML (default: zoo_configs/<algo>.yml)")
+    parser.add_argument(
+        "--expert-data", help="your D^E: a Minari dataset id or an .npz of arrays; replaces the config's task (with "
+        "--imperfect-data)"
+    )  # fmt: skip
+    parser.add_argument("--imperfect-data", help="your D^I: a Minari dataset id or an .npz of arrays")
+    parser.add_argument("-conf", "--conf-file", help="rl-zoo YAML (default: the shipped zoo_configs/<algo>.yml)")
     parser.add_argument("-params", "--hyperparams", nargs="+", default=[], help="overrides, e.g. beta:0.25 batch_size:128")
+    parser.add_argument("-n", "--n-timesteps", type=int, help="gradient steps (default: the config's n_timesteps)")
+    parser.add_argument(
+        "--eval-freq", type=int, help=f"evaluate every K gradient steps (default: n_timesteps / {DEFAULT_EVALUATIONS}, "
+        "at most 10000; -1: never)"
+    )  # fmt: skip
+
+
+def default_eval_freq(n_timesteps: int) -> int:
+    """Evaluate :data:`DEFAULT_EVALUATIONS` times in a run, or every 10k steps in a longer one (the paper's)."""
+    return max(1, min(10_000, n_timesteps // DEFAULT_EVALUATIONS))
+
+
+def _data_params(args: argparse.Namespace) -> list[str]:
+    """``-params`` entries for ``--expert-data`` / ``--imperfect-data`` (both or neither, and not with ``--task``)."""
+    given = [value for value in (args.expert_data, args.imperfect_data) if value is not None]
+    if not given:
+        return []
+    if len(given) == 1 or args.task:
+        raise DataError("Give both --expert-data and --imperfect-data (a Minari id or an .npz each), without --task.")
+    return [f"expert_data:{args.expert_data!r}", f"imperfect_data:{args.imperfect_data!r}"]
 
 
 def _zoo_argv(args: argparse.Namespace, *flags: str) -> list[str]:
     from sb3_demodice.zoo import experiment as zoo
 
-    extra = ["--env", args.env, *flags, *args.extra_args]
-    return zoo.zoo_train_argv(args.algo, args.task, args.conf_file, args.hyperparams, extra)
+    eval_freq = args.eval_freq
+    if eval_freq is None:
+        n_timesteps = args.n_timesteps or zoo.config_entry(args.algo, args.env, args.conf_file).get("n_timesteps", 10**6)
+        eval_freq = default_eval_freq(int(float(n_timesteps)))
+    budget = ["-n", str(args.n_timesteps)] if args.n_timesteps is not None else []
+    extra = ["--env", args.env, "--eval-freq", str(eval_freq), *budget, *flags, *args.extra_args]
+    return zoo.zoo_train_argv(args.algo, args.task, args.conf_file, [*args.hyperparams, *_data_params(args)], extra)
 
 
 def _guard(run: Callable[[argparse.Namespace], None]) -> Callable[[argparse.Namespace], None]:
@@ -139,6 +184,7 @@ def add_sweep(subparsers: argparse._SubParsersAction) -> None:
 
 @_guard
 def run_plot(args: argparse.Namespace) -> None:
+    require("plots", "matplotlib")  # before reading any result: a missing extra is the first thing said
     from sb3_demodice.zoo.plots import load_results, plot_curves, table, table_note
 
     results = load_results(args.paths, args.last_k)

@@ -11,7 +11,6 @@ refused, and every evaluation also logs the normalized score. Logs keep rl-zoo's
 
 from __future__ import annotations
 
-import importlib
 import os
 import socket
 import sys
@@ -40,6 +39,8 @@ import rl_zoo3.utils  # noqa: E402
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
+from sb3_demodice.algorithms import ALGORITHMS  # noqa: E402
+from sb3_demodice.common.offline_algorithm import OfflineAlgorithm  # noqa: E402
 from sb3_demodice.data.loader import load_transitions  # noqa: E402
 from sb3_demodice.data.storage import dataset_id  # noqa: E402
 from sb3_demodice.data.tasks import make_task, normalized_score  # noqa: E402
@@ -48,21 +49,24 @@ from sb3_demodice.safe_load import UnsafeModelError, safe_load  # noqa: E402
 from sb3_demodice.zoo.safe_yaml import ZooLoader, load_zoo_yaml  # noqa: E402
 from sb3_demodice.zoo.tuning import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # noqa: E402
 
-#: ``--algo`` names -> "module:class".
-ALGORITHMS: dict[str, str] = {
-    "bc": "sb3_demodice.bc:BC",
-    "bcnd": "sb3_demodice.bcnd:BCND",
-    "demodice": "sb3_demodice.demodice:DemoDICE",
-    "iswbc": "sb3_demodice.iswbc:ISWBC",
-    "valuedice": "sb3_demodice.valuedice:ValueDICE",
-}
-
 #: YAML keys that name the data instead of being constructor arguments.
 DATA_KEYS = ("task", "task_kwargs", "expert_data", "imperfect_data")
 
-#: The package's own configs, the ``-conf`` default. Never a ``zoo_configs/`` of the working directory: rl_zoo3
-#: ``eval``s a config's ``policy_kwargs``, so a config found in an untrusted checkout would run its code.
-SHIPPED_CONFIGS = Path(__file__).resolve().parents[2] / "zoo_configs"
+
+def shipped_configs() -> Path:
+    """The package's own ``zoo_configs/``, the ``-conf`` default: the top-level folder of a source checkout (also an
+    editable install), else the copy a built wheel carries inside the package (setup.py's build step).
+
+    Never a ``zoo_configs/`` of the working directory: rl_zoo3 ``eval``s a config's ``policy_kwargs``, so a config
+    found in an untrusted checkout would run its code.
+    """
+    package = Path(__file__).resolve().parents[1]
+    checkout = package.parent / "zoo_configs"
+    return checkout if (checkout / "demodice.yml").is_file() else package / "zoo_configs"
+
+
+#: The folder :func:`shipped_configs` found when this module was imported.
+SHIPPED_CONFIGS = shipped_configs()
 
 NORMALIZE_MESSAGE = (
     "'normalize:' is not supported for offline algorithms: observation statistics come from the data and live in "
@@ -74,10 +78,11 @@ NORMALIZE_MESSAGE = (
 RUN_DIRS: list[Path] = []
 
 
-def algorithm_class(name: str) -> type:
-    """The algorithm class registered under ``name``."""
-    module, cls = ALGORITHMS[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+def algorithm_class(name: str) -> type[OfflineAlgorithm]:
+    """The algorithm class registered under ``name`` in :data:`~sb3_demodice.algorithms.ALGORITHMS`."""
+    if name not in ALGORITHMS:
+        raise DataError(f"Unknown algorithm {name!r}: choose one of {', '.join(ALGORITHMS)}.")
+    return ALGORITHMS[name]
 
 
 def default_config(algo: str) -> Path:
@@ -88,10 +93,13 @@ def default_config(algo: str) -> Path:
     return path
 
 
-def config_entry(algo: str, env_id: str) -> dict[str, Any]:
-    """The entry of ``env_id`` in ``zoo_configs/<algo>.yml`` (``algo`` a registered name), or its ``default``."""
-    config = yaml.safe_load(default_config(algo).read_text())
-    return config.get(env_id, config["default"])
+def config_entry(algo: str, env_id: str, conf: str | Path | None = None) -> dict[str, Any]:
+    """The entry of ``env_id`` in ``conf`` (default: the shipped ``zoo_configs/<algo>.yml``), or its ``default``."""
+    config = load_zoo_yaml(conf or default_config(algo))
+    if not isinstance(config, dict) or (env_id not in config and "default" not in config):
+        raise DataError(f"{conf or default_config(algo)} has no entry for {env_id} and no 'default' entry: add one.")
+    entry: dict[str, Any] = config[env_id] if env_id in config else config["default"]
+    return entry
 
 
 def resolve_data(env_id: str, seed: int, spec: dict[str, Any]) -> dict[str, Transitions]:
@@ -198,11 +206,14 @@ class OfflineExperimentManager(ExperimentManager):
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved = super().read_hyperparameters()
-        if "task" in (self.custom_hyperparams or {}):
-            # --task on the command line replaces whatever data the YAML entry names.
-            for key in ("expert_data", "imperfect_data"):
-                hyperparams.pop(key, None)
-                saved.pop(key, None)
+        custom = self.custom_hyperparams or {}
+        # Data named on the command line (--task, or --expert-data with --imperfect-data) replace the YAML entry's.
+        replaced = ("expert_data", "imperfect_data") if "task" in custom else ()
+        if "expert_data" in custom or "imperfect_data" in custom:
+            replaced = ("task", "task_kwargs")
+        for key in replaced:
+            hyperparams.pop(key, None)
+            saved.pop(key, None)
         return hyperparams, saved
 
     def _preprocess_hyperparams(
