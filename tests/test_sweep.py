@@ -50,6 +50,7 @@ def test_finished_runs_are_skipped_unless_their_spec_changed(tmp_path: Path) -> 
     assert sweep.skipped == [done.name]
 
 
+@pytest.mark.slow
 def test_local_sweep_writes_results_and_resumes(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
     sweep = Sweep(tiny_grid(pendulum_datasets, [0, 1]), tmp_path / "results", tmp_path / "logs")
     written = run_sweep(sweep, workers=2)
@@ -73,6 +74,7 @@ def test_local_sweep_writes_results_and_resumes(tmp_path: Path, pendulum_dataset
     assert len(again.skipped) == 2
 
 
+@pytest.mark.slow
 def test_ray_backend_on_a_local_instance(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
     pytest.importorskip("ray")
     sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")

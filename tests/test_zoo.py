@@ -165,6 +165,7 @@ def test_missing_zoo_extra_exits_with_the_install_line(monkeypatch: pytest.Monke
     assert isinstance(exit_.value.code, str) and "pip install 'sb3-demodice[zoo]'" in exit_.value.code
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage_kind", ["journal", "sqlite"])
 def test_two_tune_workers_fill_one_study(tmp_path: Path, pendulum_datasets: dict[str, str], storage_kind: str) -> None:
     """Two processes started together on a fresh storage (the sqlite case used to race on creating its tables)."""
