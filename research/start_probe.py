@@ -7,7 +7,7 @@ in ``--kicks``: the first k actions are those of the run's own D^E episode, play
 references. A policy that scores low at k = 0 and high after a short kick has learned the expert's behaviour but
 not how to start it.
 
-    python benchmarks/start_probe.py benchmarks/results/reproduce/demodice__HalfCheetah-v5__M3__seed*.json
+    python -m research.start_probe benchmarks/results/reproduce/demodice__HalfCheetah-v5__M3__seed*.json
 """
 
 from __future__ import annotations

@@ -6,9 +6,9 @@ measures that response for the expert and for each finished grid run given (its 
 ``benchmarks/results/reproduce/``; the final model rl-zoo saved in the run's ``run_dir``): the mean over D^E's
 states of the Jacobian of the deterministic action, by central differences of 0.1 of each observation's spread in
 D^E. It prints the gains beside the run's score, and their relative error ``|J - J_E| / |J_E|`` (Frobenius), and
-writes them to ``benchmarks/results/gain_probe.json``.
+writes them to ``research/results/gain_probe.json``.
 
-    python benchmarks/gain_probe.py --expert-model logs/experts/InvertedPendulum-v5_ppo_seed0/expert.zip \\
+    python -m research.gain_probe --expert-model logs/experts/InvertedPendulum-v5_ppo_seed0/expert.zip \\
         benchmarks/results/reproduce/*InvertedPendulum-v5*.json
 """
 
@@ -20,8 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from start_probe import saved_runs
 
+from research.start_probe import saved_runs
 from sb3_demodice.data.experts import ALGORITHMS
 from sb3_demodice.zoo import experiment as zoo
 

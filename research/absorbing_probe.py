@@ -18,12 +18,13 @@ official code's reward at the absorbing state; the default before commit a7e0eae
 uses, so with the default ``absorbing_reward="exact"`` the transitions into the absorbing state weigh 0 here.
 Results are keyed by env, task, variant, seed and steps; "raw+discriminator" is ``raw`` run before a7e0eae.
 
-    python benchmarks/absorbing_probe.py --steps 8000 --variant normalized
+    python -m research.absorbing_probe --steps 8000 --variant normalized
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 from pathlib import Path
 
@@ -61,8 +62,22 @@ def grid_kwargs(env_id: str, algo: str = "demodice") -> dict:
     entry = dict(zoo.config_entry(algo, env_id))
     for key in ("n_timesteps", "policy", "task"):
         entry.pop(key, None)
-    entry["policy_kwargs"] = eval(entry["policy_kwargs"])  # the zoo's string form, e.g. "dict(net_arch=[64, 64])"
+    entry["policy_kwargs"] = literal_kwargs(entry["policy_kwargs"])
     return entry
+
+
+def literal_kwargs(text: str) -> dict:
+    """The zoo's string form of keyword arguments, ``"dict(net_arch=[64, 64])"`` or ``"{'net_arch': [64]}"``, read
+    without running it: only literal values (numbers, strings, lists, dicts, ...) are accepted."""
+    node = ast.parse(text.strip(), mode="eval").body
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
+        if any(keyword.arg is None for keyword in node.keywords):
+            raise ValueError(f"{text!r}: **unpacking is not a literal.")
+        return {keyword.arg: ast.literal_eval(keyword.value) for keyword in node.keywords}
+    value = ast.literal_eval(node)
+    if not isinstance(value, dict):
+        raise ValueError(f"{text!r} is not a dict of literal keyword arguments.")
+    return value
 
 
 def mean_return(model: BaseAlgorithm, env_id: str, episodes: int, seed: int = 0) -> float:

@@ -4,12 +4,12 @@ For each k in ``--non-expert`` and each seed, BC(beta=0) trains on D^E plus a D^
 and k episodes of its non-expert kind (``make_task(..., n_non_expert=k)``; k = 0 is the union with the non-expert rows
 removed, an oracle filter), with the env's zoo_configs BC entry (the grid's budget and net). It reports the
 normalized score of ``--episodes`` episodes and the non-expert share of D^I's rows, and writes
-``benchmarks/results/union_probe.json``. On a task where a tiny share of non-expert rows already breaks BC on the
+``research/results/union_probe.json``. On a task where a tiny share of non-expert rows already breaks BC on the
 union, a weighting method must push their weight far below their share of the rows to recover the expert.
 ``--beta`` and ``--n-expert`` (|D^E| in episodes) change BC's beta and D^E, e.g. ``--beta 1 --n-expert 10``: BC on 10
 expert episodes alone (D^I is then unused), the yardstick for a weighting method given the same D^E.
 
-    python benchmarks/union_probe.py --env InvertedPendulum-v5 --task M1 --non-expert 0,100
+    python -m research.union_probe --env InvertedPendulum-v5 --task M1 --non-expert 0,100
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from absorbing_probe import grid_kwargs, mean_return
 
+from research.absorbing_probe import grid_kwargs, mean_return
 from sb3_demodice import BC
 from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.data.transitions import SOURCE_NON_EXPERT

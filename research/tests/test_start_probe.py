@@ -1,15 +1,15 @@
-"""benchmarks/start_probe.py: the kick's actions are played first, then the model's, from a seeded reset; only runs
+"""research/start_probe.py: the kick's actions are played first, then the model's, from a seeded reset; only runs
 whose model is on the machine are probed."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
+
+from research import start_probe
 
 
 class ConstantModel:
@@ -29,8 +29,7 @@ def recorded_return(actions: np.ndarray, seed: int) -> float:
     return float(sum(env.step(action)[1] for action in actions))
 
 
-def test_kicked_returns_plays_the_kick_then_the_model(load_benchmark: Callable[[str], ModuleType]) -> None:
-    start_probe = load_benchmark("start_probe")
+def test_kicked_returns_plays_the_kick_then_the_model() -> None:
     rng = np.random.default_rng(0)
     kick = rng.uniform(-2.0, 2.0, size=(50, 1)).astype(np.float32)
     model = ConstantModel(np.array([0.5], dtype=np.float32))
@@ -41,8 +40,7 @@ def test_kicked_returns_plays_the_kick_then_the_model(load_benchmark: Callable[[
     assert returns[1] != returns[0]  # the second episode starts from seed 8, another initial state
 
 
-def test_saved_runs_skips_runs_whose_model_is_gone(load_benchmark: Callable[[str], ModuleType], tmp_path: Path) -> None:
-    start_probe = load_benchmark("start_probe")
+def test_saved_runs_skips_runs_whose_model_is_gone(tmp_path: Path) -> None:
     paths = []
     for name in ("kept", "gone"):
         run_dir = tmp_path / name

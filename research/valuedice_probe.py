@@ -12,7 +12,7 @@ Every ``--steps / 4`` updates it prints the normalized score and, on D^E's trans
 Variants (``--variant``): ``official`` (replay regularisation 0.1, WGAN-GP 10), ``no-gp`` (penalty 0),
 ``acme-offline`` (penalty 0 and replay regularisation 0, acme's offline setting), ``slow-actor`` (lr 1e-5).
 
-    python benchmarks/valuedice_probe.py --steps 6000 --variant official
+    python -m research.valuedice_probe --steps 6000 --variant official
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import json
 from pathlib import Path
 
 import torch as th
-from absorbing_probe import mean_return
 
+from research.absorbing_probe import mean_return
 from sb3_demodice import BC, ValueDICE
 from sb3_demodice.data.tasks import make_task, normalized_score
 

@@ -24,7 +24,7 @@ figures):
 
 Results are keyed by env, task, seed, steps, ``--n-expert`` (when not 1) and the ``--set`` overrides.
 
-    python benchmarks/weights_probe.py --env HalfCheetah-v5 --steps 100000 --every 10000
+    python -m research.weights_probe --env HalfCheetah-v5 --steps 100000 --every 10000
 """
 
 from __future__ import annotations
@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 import torch as th
 import yaml
-from absorbing_probe import grid_kwargs, mean_return, steps_in_episode, union_weights
 from stable_baselines3.common.distributions import TanhBijector
 
+from research.absorbing_probe import grid_kwargs, mean_return, steps_in_episode, union_weights
 from sb3_demodice import DemoDICE
 from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.data.transitions import SOURCE_EXPERT
