@@ -87,3 +87,12 @@ def test_progress_counts_the_whole_grid_even_without_local_data(reproduce, monke
     assert reproduce.stored_locally(grid) == []
     assert len(grid) == (5 * 4 - 1) * 9 * 3  # every env x task but Pendulum-v1 RB, 9 algorithms, 3 seeds
     assert not any(spec.env == "Pendulum-v1" and spec.task == "RB" for spec in grid)
+
+
+def test_summary_puts_demodice_beside_the_best_bc_beta_on_m3(reproduce) -> None:
+    from sb3_demodice.zoo.plots import load_results
+
+    runs = sorted((ROOT / "benchmarks" / "results" / "reproduce").glob("*__Pendulum-v1__M3__seed*.json"))
+    text = reproduce.summary_table(load_results(runs))
+    (row,) = [line for line in text.splitlines() if line.startswith("| Pendulum-v1 |")]
+    assert row == "| Pendulum-v1 | 88.4 ± 5.4 (n=3) | 49.4 ± 10.6 (n=3), beta=0 | +39.0 |"

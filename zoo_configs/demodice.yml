@@ -3,14 +3,14 @@
 # explicit `expert_data:` / `imperfect_data:` Minari ids. `--task` on the command line replaces them.
 # `normalize:` is refused: observation statistics come from the data (`normalize_observations: imperfect`).
 # One timestep = one gradient step. Evaluation is a CLI flag (rl-zoo has no YAML key for it): the paper evaluates
-# every 1e4 steps with 10 episodes (our defaults); for the short local budgets below use --eval-freq 2000.
+# every 1e4 steps with 10 episodes; `train` evaluates 5 times per run, at most every 1e4 steps, unless --eval-freq.
 #
 # Local budgets were chosen by measurement on this project's 2-core shared CPU (load ~5, one torch thread):
 #   DemoDICE 59 steps/s at net_arch [32], 35 at [64, 64] on Pendulum-v1, and at [64, 64] 32 on InvertedPendulum-v5,
 #   37 on Reacher-v5 (data of their shapes): the observation size (3-10) barely matters;
 #   a throwaway prototype at [64, 64] crossed normalized score 80 on Pendulum-v1 M-tasks by 20-25k updates.
 #   So 30k steps at [64, 64] is ~8-14 min per run; the actor learning rate is the official code's 3e-4, since the
-#   paper's 3e-5 reaches only ~30 in that budget (reference/implementation-notes.md).
+#   paper's 3e-5 reaches only ~30 in that budget (docs/design.md).
 
 # The paper's hyperparameters (Table 1): 1e6 iterations, three 256-256 ReLU MLPs.
 default:

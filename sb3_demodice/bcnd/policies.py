@@ -3,9 +3,8 @@
 BCND's policies are N(mu_k(s), sigma_k^2) (Sasaki & Yamashina 2021; DemoDICE paper, appendix E.1). They act on the
 action box scaled to [-1, 1]; the density is the plain Gaussian's, not renormalised to the box (the mass outside is
 what the env's clipping maps onto the bounds), so pi_k(mu_k(s)|s) is the Gaussian's peak and eta stays as in the paper.
-Measured cost of that choice: where expert actions sit on the bounds (Pendulum's scripted expert), the Gaussian mean
-averages them with the other actions, so one plain-Gaussian BC policy on 1 expert + 10 expert/40 random episodes
-scored -4 to 12 (normalised, 10k updates) where the tanh-Gaussian BC(beta=0) scored 38.
+Where expert actions sit on the bounds the Gaussian mean averages them with the other actions (the measured cost of
+this choice is in docs/design.md).
 """
 
 from __future__ import annotations

@@ -132,7 +132,7 @@ class OfflinePolicy(BasePolicy):
     :param state_dependent_std: see :class:`SquashedGaussianActor`
     :param optimizer_class: the optimizer of every network
     :param optimizer_kwargs: its keyword arguments; ``None`` gives Adam/AdamW ``fused=True`` (the same update in one
-        kernel: 8% more updates/s for DemoDICE and 15% for BC at [64, 64] on CPU, see benchmarks/throughput.py)
+        kernel, faster on CPU: docs/design.md)
     """
 
     net_keys: tuple[str, ...] = ("pi",)

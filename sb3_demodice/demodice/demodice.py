@@ -1,6 +1,7 @@
 """DemoDICE: offline imitation from expert and imperfect demonstrations (Kim et al., ICLR 2022).
 
-Equation numbers refer to reference/demodice-paper.md.
+Equation numbers refer to the paper: Kim, Seo, Lee, Jeon, Kim and Kim, "DemoDICE: Offline Imitation Learning with
+Supplementary Imperfect Demonstrations", ICLR 2022 (https://openreview.net/forum?id=BrPdX1bDZkQ).
 """
 
 from __future__ import annotations
@@ -103,8 +104,8 @@ class DemoDICE(OfflineAlgorithm):
     The absorbing state (``absorbing=True``, the default) is one point, so ``absorbing_reward="exact"`` (default) takes
     its r as the exact log ratio of its frequencies in D^E and D^U instead of reading it off c: c and nu are smooth
     and the absorbing point (zeros, flag 1) sits at the normalised data mean, next to the expert's states, so they
-    rate it like an expert state and falling becomes a jump back to expert value (benchmarks/absorbing_probe.py:
-    on InvertedPendulum-v5 M3 the transitions into it carried 6-81% of the weight of Eq. 20). When D^E never
+    rate it like an expert state and falling becomes a jump back to expert value (measured in docs/findings.md).
+    When D^E never
     terminates this r is -inf, its value too, and the weight of every transition into the absorbing state is 0, as at
     the optimum of Eq. 17 (d^*(absorbing) = 0 forces zero flow into it). ``absorbing_reward="discriminator"`` is the
     official code's c everywhere.

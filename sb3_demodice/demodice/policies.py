@@ -7,7 +7,7 @@ class DemoDICEPolicy(OfflinePolicy):
     """Actor pi(a|s), nu(s) and c(s, a) (``net_arch`` list for all three, or dict with keys ``pi``, ``nu``, ``disc``).
 
     The actor's log-std is one state-independent vector by default (``state_dependent_std=False``): with NLL
-    training a std head lets hard states stop pulling the mean (implementation notes, measured on Pendulum).
+    training a std head lets hard states stop pulling the mean (docs/design.md).
     """
 
     net_keys = ("pi", "nu", "disc")
