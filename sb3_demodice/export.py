@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from torch import nn
 
 from sb3_demodice.common.extras import require
@@ -37,8 +38,12 @@ class DeterministicPolicy(nn.Module):
     :param policy: a trained policy; it is copied to the CPU in eval mode, the original is untouched
     """
 
+    action_low: th.Tensor
+    action_high: th.Tensor
+
     def __init__(self, policy: OfflinePolicy) -> None:
         super().__init__()
+        assert isinstance(policy.action_space, spaces.Box)
         self.policy = copy.deepcopy(policy).cpu().eval()
         self.register_buffer("action_low", th.as_tensor(policy.action_space.low, dtype=th.float32).flatten())
         self.register_buffer("action_high", th.as_tensor(policy.action_space.high, dtype=th.float32).flatten())
@@ -58,7 +63,7 @@ def _policy_of(model: OfflineAlgorithm | OfflinePolicy) -> OfflinePolicy:
 
 def _example_observations(policy: OfflinePolicy, batch_size: int = 2) -> th.Tensor:
     """(batch_size, *obs_shape) zeros; the batch dimension stays free in the exported network."""
-    return th.zeros((batch_size, *policy.observation_space.shape), dtype=th.float32)
+    return th.zeros((batch_size, *(policy.observation_space.shape or ())), dtype=th.float32)
 
 
 def _write_whole(path: Path, write: Callable[[str], None]) -> Path:
@@ -99,6 +104,7 @@ def export_onnx(model: OfflineAlgorithm | OfflinePolicy, path: str | Path, opset
                 module, (_example_observations(module.policy),), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                 dynamic_shapes=shapes, opset_version=opset_version, dynamo=True, external_data=False, verbose=False,
             )  # fmt: skip
+        assert program is not None
         program.save(tmp, external_data=False)
 
     return _write_whole(Path(path), write)

@@ -41,6 +41,9 @@ class NormalizedObservation(BaseFeaturesExtractor):
     :param std: per-feature std (obs_dim,), as stored in the offline policy (its epsilon already added)
     """
 
+    mean: th.Tensor
+    std: th.Tensor
+
     def __init__(self, observation_space: spaces.Box, mean: list[float], std: list[float]) -> None:
         super().__init__(observation_space, features_dim=len(mean))
         self.register_buffer("mean", th.as_tensor(mean, dtype=th.float32))
@@ -84,16 +87,18 @@ def _sac_policy_kwargs(model: OfflineAlgorithm, policy_kwargs: dict[str, Any] | 
 def _copy_actor(source: SquashedGaussianActor, sac: SAC) -> None:
     """Offline actor -> SAC actor: hidden layers, mean head, log-std (a vector becomes a zero-weight head's bias)."""
     hidden, target_hidden = _linear_layers(source.latent), _linear_layers(sac.actor.latent_pi)
-    assert len(hidden) == len(target_hidden)
+    target_mu, target_log_std = sac.actor.mu, sac.actor.log_std
+    assert len(hidden) == len(target_hidden) and isinstance(target_mu, nn.Linear) and isinstance(target_log_std, nn.Linear)
     with th.no_grad():
         for layer, target in zip(hidden, target_hidden, strict=True):
             _copy_linear(layer, target)
-        _copy_linear(source.mu, sac.actor.mu)
+        _copy_linear(source.mu, target_mu)
         if isinstance(source.log_std, nn.Linear):
-            _copy_linear(source.log_std, sac.actor.log_std)
+            _copy_linear(source.log_std, target_log_std)
         else:
-            sac.actor.log_std.weight.zero_()
-            sac.actor.log_std.bias.copy_(source.log_std.detach().clamp(LOG_STD_MIN, LOG_STD_MAX))
+            assert isinstance(source.log_std, nn.Parameter)
+            target_log_std.weight.zero_()
+            target_log_std.bias.copy_(source.log_std.detach().clamp(LOG_STD_MIN, LOG_STD_MAX))
 
 
 def fill_replay_buffer(sac: SAC, data: DataSource) -> int:
@@ -103,6 +108,7 @@ def fill_replay_buffer(sac: SAC, data: DataSource) -> int:
     """
     transitions = load_transitions(data)
     buffer = sac.replay_buffer
+    assert buffer is not None
     count = len(transitions)
     if count > buffer.buffer_size:
         raise ValueError(f"The offline data hold {count} transitions but SAC's buffer_size is {buffer.buffer_size}: raise it.")
@@ -125,18 +131,20 @@ def warm_up_critic(sac: SAC, gradient_steps: int, batch_size: int | None = None)
     offline actor before the critic has learnt anything.
     """
     batch_size = batch_size or sac.batch_size
-    sac.policy.set_training_mode(True)
+    buffer = sac.replay_buffer
     ent_coef = th.exp(sac.log_ent_coef.detach()) if sac.log_ent_coef is not None else sac.ent_coef_tensor
+    assert buffer is not None and ent_coef is not None
+    sac.policy.set_training_mode(True)
     loss = th.zeros(())
     for step in range(gradient_steps):
-        batch = sac.replay_buffer.sample(batch_size, env=sac._vec_normalize_env)
-        discounts = batch.discounts if getattr(batch, "discounts", None) is not None else sac.gamma
+        batch = buffer.sample(batch_size, env=sac._vec_normalize_env)
+        discounts: th.Tensor | float = sac.gamma if batch.discounts is None else batch.discounts
         with th.no_grad():
             next_actions, next_log_prob = sac.actor.action_log_prob(batch.next_observations)
             next_q = th.cat(sac.critic_target(batch.next_observations, next_actions), dim=1).min(dim=1, keepdim=True).values
             next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
             target = batch.rewards + (1 - batch.dones) * discounts * next_q
-        loss = 0.5 * sum(F.mse_loss(q, target) for q in sac.critic(batch.observations, batch.actions))
+        loss = 0.5 * th.stack([F.mse_loss(q, target) for q in sac.critic(batch.observations, batch.actions)]).sum()
         sac.critic.optimizer.zero_grad()
         loss.backward()
         sac.critic.optimizer.step()
