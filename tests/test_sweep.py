@@ -148,8 +148,10 @@ def ray_head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     port = _free_port()
     ports = ("--object-manager-port", "--node-manager-port", "--ray-client-server-port", "--dashboard-agent-listen-port",
              "--dashboard-agent-grpc-port", "--runtime-env-agent-port", "--metrics-export-port")  # fmt: skip
+    # the `ray` command of this interpreter's environment, found even when that environment is not activated
+    ray_cli = shutil.which("ray", path=str(Path(sys.executable).parent)) or shutil.which("ray") or "ray"
     command = [
-        "ray", "start", "--head", "--block", "--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--port", str(port),
+        ray_cli, "start", "--head", "--block", "--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--port", str(port),
         "--include-dashboard", "false", "--disable-usage-stats", "--temp-dir", temp_dir,
         *(arg for name in ports for arg in (name, str(_free_port()))),
     ]  # fmt: skip
@@ -192,6 +194,7 @@ def _stop(head: subprocess.Popen, temp_dir: str) -> None:
 def _dies_the_first_time(spec: RunSpec, log_folder: str, last_k: int) -> dict:
     """run_one, after killing its own worker once (a lost task); the marker counts the attempts."""
     marker = Path(log_folder) / "attempts"
+    marker.parent.mkdir(parents=True, exist_ok=True)
     attempts = int(marker.read_text()) + 1 if marker.exists() else 1
     marker.write_text(str(attempts))
     if attempts == 1:
@@ -201,7 +204,7 @@ def _dies_the_first_time(spec: RunSpec, log_folder: str, last_k: int) -> dict:
 
 @pytest.mark.slow
 def test_ray_sweep_against_a_separately_started_head(ray_head: str, tmp_path: Path, pendulum_datasets, capsys) -> None:
-    import cloudpickle
+    from ray import cloudpickle  # Ray pickles tasks with its own copy of cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
     sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")
