@@ -40,7 +40,19 @@ def add_collect(subparsers: argparse._SubParsersAction) -> None:
         "--work-dir", help="where the expert trains and checkpoints (default logs/experts/<env>_<algo>_seed<s>)"
     )
     parser.add_argument("--force", action="store_true", help="regenerate datasets that already exist")
-    parser.add_argument("--allow-weak-expert", action="store_true", help="write datasets even if the expert ~ random")
+    parser.add_argument(
+        "--accept-weak-expert",
+        "--allow-weak-expert",
+        action="store_true",
+        help="write datasets even if the expert misses its reference return (or is no better than random)",
+    )
+    parser.add_argument(
+        "--expert-actions",
+        choices=["sampled", "deterministic"],
+        default="sampled",
+        help="how the trained expert and medium policies act while recorded: sampled from the policy (default, as "
+        "Minari's and D4RL's data) or deterministic (its mean action)",
+    )
     parser.add_argument("--export", help="also export the datasets as compressed .npz into this folder (embedded data)")
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.set_defaults(func=run_collect)
@@ -63,7 +75,8 @@ def run_collect(args: argparse.Namespace) -> None:
         namespace=args.namespace,
         work_dir=args.work_dir,
         force=args.force,
-        allow_weak_expert=args.allow_weak_expert,
+        accept_weak_expert=args.accept_weak_expert,
+        expert_actions=args.expert_actions,
         progress_bar=not args.no_progress_bar,
         command=args.command_line,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -11,7 +12,7 @@ import pytest
 from stable_baselines3 import SAC
 
 from sb3_demodice.cli import main
-from sb3_demodice.data.collect import collect
+from sb3_demodice.data.collect import REFERENCE_RETURNS, check_expert, collect, expert_gate, reference_return
 from sb3_demodice.data.experts import TransitionRecorder, save_checkpoint, train_expert
 from sb3_demodice.data.minari import minari_transitions
 from sb3_demodice.data.rollouts import episode_returns, rollout_batched, rollout_episodes, scripted_policy
@@ -27,7 +28,7 @@ def sac_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     """The CLI trains a 300-step SAC 'expert' on Pendulum-v1 and writes all four datasets (namespace tcli)."""
     work_dir = tmp_path_factory.mktemp("sac")
     argv = ["collect", "Pendulum-v1", "--expert", "sac", "-n", "300", "--n-expert", "2", "--n-random", "3", "--n-medium", "2"]
-    argv += ["--namespace", "tcli", "--work-dir", str(work_dir), "--allow-weak-expert", "--no-progress-bar"]
+    argv += ["--namespace", "tcli", "--work-dir", str(work_dir), "--accept-weak-expert", "--no-progress-bar"]
     return {"rc": main(argv), "work_dir": work_dir, "argv": argv}
 
 
@@ -106,13 +107,77 @@ def test_cli_sac_writes_replay_of_the_whole_training_run(sac_run: dict[str, obje
 
 
 def test_weak_expert_is_refused_before_writing(sac_run: dict[str, object]) -> None:
+    """The gate: a 300-step SAC 'expert' misses Pendulum-v1's reference return; the error says what, and the fixes."""
+    argv = ["collect", "Pendulum-v1", "--expert", "sac", "-n", "300", "--work-dir", str(sac_run["work_dir"])]
+    argv += ["--namespace", "tweak", "--n-expert", "2", "--n-random", "3", "--n-medium", "2", "--no-progress-bar"]
+    with pytest.raises(DataError) as error:
+        collect("Pendulum-v1", expert="sac", total_timesteps=300, work_dir=sac_run["work_dir"], namespace="tweak", **TINY)
+    message = str(error.value)
+    assert "reached a mean return of -1" in message and "below the -200 expected" in message
+    assert "sb3-demodice collect Pendulum-v1 -n 600" in message and "--accept-weak-expert" in message
+    assert not any(dataset_exists(f"tweak/pendulum/{kind}-v0") for kind in ("random", "expert", "medium", "replay"))
+    assert main(argv) == 2
     model = str(Path(str(sac_run["work_dir"])) / "expert.zip")
-    counts = {"n_expert": 10, "n_random": 20, "n_medium": 2}  # enough episodes for a stable random spread
-    with pytest.raises(DataError, match="not clearly better than random"):
-        collect("Pendulum-v1", expert="sac", expert_model=model, namespace="tweak", progress_bar=False, **counts)
+    with pytest.raises(DataError, match="stronger --expert-model"):
+        collect("Pendulum-v1", expert="sac", expert_model=model, namespace="tweak", **TINY)
     assert not any(dataset_exists(f"tweak/pendulum/{kind}-v0") for kind in ("random", "expert", "medium"))
-    argv = ["collect", "Pendulum-v1", "--expert-model", model, "--expert", "sac", "--namespace", "tweak"]
-    assert main([*argv, "--n-expert", "10", "--n-random", "20", "--n-medium", "2"]) == 2
+
+
+def test_expert_no_better_than_random_is_refused() -> None:
+    random = np.array([-1300.0, -1200.0, -1250.0])
+    with pytest.raises(DataError, match="not clearly better than random"):
+        check_expert("Pendulum-v1", np.array([-1240.0, -1260.0]), random, accept_weak=False)
+    check_expert("Pendulum-v1", np.array([-150.0, -160.0]), random, accept_weak=False)
+
+
+def test_reference_returns_name_their_source() -> None:
+    assert reference_return("HalfCheetah-v5")[0] == 5000.0
+    assert reference_return("Hopper-v5") == (3800.0, "gymnasium's reward_threshold")  # not listed: the env's own
+    assert reference_return("MountainCarContinuous-v0")[0] == 90.0
+    assert all(source for _, source in REFERENCE_RETURNS.values())
+    expert_gate("InvertedPendulum-v5", np.full(10, 1000.0), "train longer", accept_weak=False)
+    with pytest.raises(DataError, match=r"reached a mean return of 900.0 \(10 deterministic episodes\), below the 950"):
+        expert_gate("InvertedPendulum-v5", np.full(10, 900.0), "train longer", accept_weak=False)
+    expert_gate("InvertedPendulum-v5", np.full(10, 900.0), "train longer", accept_weak=True)  # accepted: a warning
+
+
+def test_expert_actions_are_sampled_by_default_and_the_metadata_say_so(sac_run: dict[str, object]) -> None:
+    """The sampled expert's recorded actions differ from the policy's mean; --expert-actions deterministic are the mean."""
+    model = SAC.load(Path(str(sac_run["work_dir"])) / "expert.zip", device="cpu")
+    expert = minari_transitions("tcli/pendulum/expert-v0")
+    mean_actions = model.predict(expert.observations, deterministic=True)[0]
+    assert np.abs(expert.actions - mean_actions).max() > 0.05
+    meta = minari.load_dataset("tcli/pendulum/expert-v0").storage.metadata
+    assert meta["sb3demodice"]["expert_actions"] == "sampled" and meta["algorithm_name"] == "SB3 SAC (sampled actions)"
+    assert "sampled actions of the SB3 SAC expert" in meta["description"]
+    evaluation = meta["sb3demodice"]["expert_evaluation"]
+    assert set(evaluation) == {"sampled", "deterministic", "episodes", "reference_return"}
+
+    argv = [*sac_run["argv"], "--namespace", "tdet", "--expert-actions", "deterministic"]
+    assert main(argv) == 0  # the same trained expert, reused
+    deterministic = minari_transitions("tdet/pendulum/expert-v0")
+    np.testing.assert_allclose(
+        deterministic.actions, model.predict(deterministic.observations, deterministic=True)[0], atol=1e-5
+    )
+    meta = minari.load_dataset("tdet/pendulum/expert-v0").storage.metadata
+    assert meta["sb3demodice"]["expert_actions"] == "deterministic"
+    assert meta["algorithm_name"] == "SB3 SAC (deterministic actions)"
+
+
+def test_every_dataset_carries_minari_metadata(sac_run: dict[str, object]) -> None:
+    names = {}
+    for kind in ("random", "expert", "medium", "replay"):
+        dataset = minari.load_dataset(f"tcli/pendulum/{kind}-v0")
+        meta = dataset.storage.metadata
+        assert meta["author"] == {"sb3-demodice developers"}
+        assert meta["code_permalink"].startswith("https://pypi.org/project/sb3-demodice/")
+        assert json.loads(meta["eval_env_spec"])["id"] == "Pendulum-v1"
+        assert meta["ref_min_score"] < meta["ref_max_score"]
+        assert meta["description"].startswith(f"Pendulum-v1 {kind} data: ")
+        names[kind] = meta["algorithm_name"]
+    assert names["random"] == "uniform random policy" and names["replay"] == "SB3 SAC training run"
+    assert "scripted" not in " ".join(names.values())
+    assert names["medium"].startswith("SB3 SAC ") and names["medium"].endswith("(sampled actions)")
 
 
 def test_recording_splits_terminations_and_resumes(tmp_path: Path) -> None:

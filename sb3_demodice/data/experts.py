@@ -134,6 +134,44 @@ def episodes_from_recording(recording: list[RecordedEpisode]) -> list[EpisodeBuf
     return episodes
 
 
+class ProgressCallback(BaseCallback):
+    """Every ``every`` steps, print the learning curve: steps per second, the mean return of the last 10 training
+    episodes (exploration actions) and of ``n_eval`` deterministic evaluation episodes.
+
+    :param env_id: the env evaluated (fresh envs, seeds ``eval_seed`` ...)
+    """
+
+    def __init__(self, env_id: str, every: int, recorder: TransitionRecorder, n_eval: int = 3, eval_seed: int = 500_000):
+        super().__init__()
+        self.env_id, self.every, self.recorder, self.n_eval, self.eval_seed = env_id, every, recorder, n_eval, eval_seed
+        self._last, self._start, self._start_steps = 0, 0.0, 0
+
+    def _on_training_start(self) -> None:
+        import time
+
+        self._last = self._start_steps = self.num_timesteps
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        import time
+
+        from sb3_demodice.data.rollouts import episode_returns, model_policy, rollout_batched
+
+        if self.num_timesteps - self._last < self.every:
+            return True
+        self._last = self.num_timesteps
+        elapsed = time.perf_counter() - self._start
+        recent = [float(np.sum(ep.rewards)) for ep in self.recorder.episodes[-10:]]
+        evaluation = episode_returns(rollout_batched(self.env_id, model_policy(self.model), self.n_eval, self.eval_seed))
+        print(
+            f"step {self.num_timesteps}: {(self.num_timesteps - self._start_steps) / max(elapsed, 1e-9):.1f} steps/s, "
+            f"training episodes {np.mean(recent) if recent else float('nan'):.1f}, "
+            f"deterministic evaluation {evaluation.mean():.1f} ({self.n_eval} episodes)",
+            flush=True,
+        )
+        return True
+
+
 class CheckpointCallback(BaseCallback):
     """Every ``save_freq`` steps: a resumable checkpoint (model, replay buffer, recording) and a policy snapshot.
 
@@ -229,6 +267,7 @@ def train_expert(
     hyperparams: dict[str, Any],
     checkpoint_freq: int,
     progress_bar: bool = True,
+    progress_every: int = 0,
 ) -> TrainedExpert:
     """Train ``algo`` on ``env_id``, resuming from ``work_dir``'s checkpoint; reuse ``work_dir/expert.zip`` if present.
 
@@ -236,6 +275,8 @@ def train_expert(
     buffer refilled from ``recording.npz``), so a longer budget continues the run instead of starting over; the
     shorter run's final policy stays in ``snapshots/``. Writes ``expert.zip``, ``recording.npz`` (every transition
     collected) and ``snapshots/``.
+
+    :param progress_every: print the learning curve every this many steps (:class:`ProgressCallback`; 0: never)
     """
     import time
 
@@ -272,7 +313,9 @@ def train_expert(
         recorder = TransitionRecorder()
     remaining = total_timesteps - model.num_timesteps
     if remaining > 0:
-        callbacks = [recorder, CheckpointCallback(work_dir, checkpoint_freq, recorder)]
+        callbacks: list[BaseCallback] = [recorder, CheckpointCallback(work_dir, checkpoint_freq, recorder)]
+        if progress_every > 0:
+            callbacks.append(ProgressCallback(env_id, progress_every, recorder))
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress_bar)
     save_checkpoint(model, work_dir, recorder)
     recorder.save(work_dir / "recording.npz")

@@ -46,6 +46,12 @@ def _datasets_path(path: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
+#: The package's home, the ``code_permalink`` of the datasets it writes (with the version appended).
+PACKAGE_URL = "https://pypi.org/project/sb3-demodice/"
+#: The ``author`` of the datasets the package writes.
+AUTHOR = "sb3-demodice developers"
+
+
 def write_dataset(
     dataset_id: str,
     episodes: list[EpisodeBuffer],
@@ -68,9 +74,18 @@ def write_dataset(
     :param ref_max_score: the expert's mean return
     :param force: replace an existing dataset of the same id
     :param metadata: extra JSON-serialisable keys stored in the dataset's metadata (provenance)
-    :param kwargs: passed to ``minari.create_dataset_from_buffers`` (``algorithm_name``, ``description``, ...)
+    :param kwargs: passed to ``minari.create_dataset_from_buffers`` (``algorithm_name``, ``description``, ...);
+        ``author``, ``code_permalink`` (:data:`PACKAGE_URL` and the version) and ``eval_env`` (``env_id``) have defaults
     """
+    import importlib.metadata
+
     import minari
+
+    with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+        kwargs.setdefault("code_permalink", f"{PACKAGE_URL}{importlib.metadata.version('sb3-demodice')}/")
+    kwargs.setdefault("code_permalink", PACKAGE_URL)
+    kwargs.setdefault("author", AUTHOR)
+    kwargs.setdefault("eval_env", env_id)
 
     root = datasets_root()
     final = root / dataset_id
