@@ -63,7 +63,7 @@ def test_replay_task_and_fraction_mixtures(suite: str) -> None:
 
 
 def test_dataset_ids_are_parameters(pendulum_datasets: dict[str, str]) -> None:
-    """Works on any Minari ids (e.g. mujoco/hopper/expert-v0 + simple-v0 once downloaded), no env id needed."""
+    """Works on any Minari ids (e.g. mujoco/hopper/expert-v0 + random-v0 once downloaded), no env id needed."""
     expert_data, imperfect_data = make_task(
         "M2",
         expert_dataset=pendulum_datasets["expert"],
@@ -72,8 +72,51 @@ def test_dataset_ids_are_parameters(pendulum_datasets: dict[str, str]) -> None:
         n_non_expert=30,
     )
     assert expert_data.n_episodes == 1 and imperfect_data.n_episodes == 11 + 30  # 12 expert episodes: 1 + 11
-    with pytest.raises(DataError, match="12 episodes, 401 are needed"):
-        make_task("M2", expert_dataset=pendulum_datasets["expert"], random_dataset=pendulum_datasets["random"])
+    with pytest.raises(DataError, match="12 episodes, 31 are needed: ask for fewer") as error, pytest.warns(UserWarning):
+        make_task("M2", expert_dataset=pendulum_datasets["expert"], random_dataset=pendulum_datasets["random"])  # 30:30
+    assert "collect" not in str(error.value)  # a dataset given by id is not collect's to regenerate
+
+
+@pytest.fixture(scope="module")
+def official_ids(minari_root: Path) -> dict[str, str]:
+    """Stand-ins of Minari's mujoco/halfcheetah/expert-v0 and random-v0 under their official ids and episode counts
+    (1000 each), with 2-step episodes so they are cheap to write."""
+    from minari.data_collector import EpisodeBuffer
+
+    env = gym.make("HalfCheetah-v5")
+    ids = {"expert": "mujoco/halfcheetah/expert-v0", "random": "mujoco/halfcheetah/random-v0"}
+    for kind, dataset in ids.items():
+        rng = np.random.default_rng(len(kind))
+        episodes = [
+            EpisodeBuffer(
+                id=i,
+                observations=rng.normal(size=(3, 17)),
+                actions=rng.uniform(-1, 1, size=(2, 6)).astype(np.float32),
+                rewards=[1.0 if kind == "expert" else 0.0] * 2,
+                terminations=[False, False],
+                truncations=[False, True],
+                infos={},
+            )
+            for i in range(1000)
+        ]
+        write_dataset(dataset, episodes, env.spec.id, -280.0, 10656.0)
+    return ids
+
+
+def test_remote_ids_build_m1_to_m3_keeping_the_paper_ratio(official_ids: dict[str, str]) -> None:
+    """Minari's own ids, no env id: M1 and M2 take the paper's counts; M3 asks for 1600 of the 1000 random episodes,
+    so D^I keeps the paper's 400:1600 with 250 expert and 1000 random episodes, and says so."""
+    datasets = {"expert_dataset": official_ids["expert"], "random_dataset": official_ids["random"]}
+    for name, n_random in (("M1", 100), ("M2", 400)):
+        expert_data, imperfect_data = make_task(name, **datasets)
+        assert expert_data.n_episodes == 1 and (expert_data.rewards == 1.0).all()
+        assert len(imperfect_data) == 2 * (400 + n_random) and (imperfect_data.source == SOURCE_EXPERT).sum() == 2 * 400
+    with pytest.warns(UserWarning, match=r"random-v0 holds 1000 episodes, fewer than the 1600 task M3 takes: .*ratio"):
+        expert_data, imperfect_data = make_task("M3", **datasets)
+    assert (imperfect_data.source == SOURCE_EXPERT).sum() == 2 * 250
+    assert (imperfect_data.source == SOURCE_NON_EXPERT).sum() == 2 * 1000
+    assert (imperfect_data.rewards[imperfect_data.source == SOURCE_NON_EXPERT] == 0.0).all()
+    assert reference_scores(official_ids["expert"]) == (-280.0, 10656.0)
 
 
 def test_clear_errors(suite: str) -> None:
@@ -87,8 +130,11 @@ def test_clear_errors(suite: str) -> None:
         make_task("M1", expert_dataset="mujoco/hopper/expert-v0", random_dataset="mujoco/hopper/simple-v0")
     with pytest.raises(DataError, match="sb3-demodice collect"):
         make_task("M1", "Reacher-v5", namespace="nowhere")
-    with pytest.raises(DataError, match="needed"):
-        make_task("I3", "Pendulum-v1", namespace=suite, n_imperfect_expert=4)  # 1600 medium episodes asked, 10 held
+    with pytest.raises(DataError, match="10 episodes, 11 are needed"):
+        make_task("I3", "Pendulum-v1", namespace=suite, n_imperfect_expert=4, n_non_expert=11)
+    with pytest.warns(UserWarning, match="holds 10 episodes, fewer than the 1600 task I3 takes: D\\^I takes all 10"):
+        _, imperfect_data = make_task("I3", "Pendulum-v1", namespace=suite, n_imperfect_expert=4)
+    assert (imperfect_data.source == SOURCE_NON_EXPERT).sum() == 10 * 200
     with pytest.raises(DataError, match="empty D\\^I"):
         make_task("RB", "Pendulum-v1", namespace=suite, n_non_expert=0)
     assert set(TASKS) == {"M1", "M2", "M3", "I1", "I2", "I3", "RB"}

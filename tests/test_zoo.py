@@ -105,6 +105,27 @@ def test_missing_data_keys_say_what_to_add(tmp_path: Path, capsys: pytest.Captur
     assert "--task M3" in capsys.readouterr().err
 
 
+def test_expert_data_without_reference_scores_fails_before_training(
+    tmp_path: Path, pendulum_datasets: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Normalized scores need the expert data's ref_min_score/ref_max_score: missing, the run stops before training."""
+    import gymnasium as gym
+
+    from sb3_demodice.data.rollouts import rollout_episodes
+    from sb3_demodice.data.scripted import pendulum_swing_up
+    from sb3_demodice.data.storage import write_dataset
+
+    episodes = rollout_episodes(gym.make("Pendulum-v1"), pendulum_swing_up, 2, seed=0)
+    write_dataset("norefs/pendulum/expert-v0", episodes, "Pendulum-v1")
+    conf = write_config(
+        tmp_path / "bc.yml", expert_data="norefs/pendulum/expert-v0", imperfect_data=pendulum_datasets["random"]
+    )
+    assert main(["train", "--algo", "bc", "--env", "Pendulum-v1", "-conf", conf, "-f", str(tmp_path / "logs"), *FAST]) == 2
+    err = capsys.readouterr().err
+    assert "'norefs/pendulum/expert-v0' has no ref_min_score/ref_max_score" in err and "update_metadata" in err
+    assert not list((tmp_path / "logs").rglob("evaluations.npz")) and not list((tmp_path / "logs").rglob("*.zip"))
+
+
 def test_missing_zoo_extra_exits_with_the_install_line(monkeypatch: pytest.MonkeyPatch) -> None:
     import sb3_demodice.zoo
 

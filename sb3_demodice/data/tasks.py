@@ -70,13 +70,42 @@ def _order(n_episodes: int, rng: np.random.Generator | None) -> np.ndarray:
     return np.arange(n_episodes) if rng is None else rng.permutation(n_episodes)
 
 
-def _take(order: np.ndarray, count: int, what: str) -> np.ndarray:
+def _take(order: np.ndarray, count: int, what: str, local: bool) -> np.ndarray:
+    """The first ``count`` positions of ``order``; a ``local`` dataset (``collect``'s) can be regenerated larger."""
     if count > len(order):
+        more = "generate more (`sb3-demodice collect <env> --force --n-expert/--n-random/--n-medium N`) or " if local else ""
         raise DataError(
-            f"{what} has {len(order)} episodes, {count} are needed: generate more (`sb3-demodice collect <env> --force "
-            f"--n-expert/--n-random/--n-medium N`) or ask for fewer."
+            f"{what} has {len(order)} episodes, {count} are needed: {more}ask for fewer (n_expert, n_imperfect_expert, "
+            "n_non_expert)."
         )
     return order[:count]
+
+
+def _fit_to_available(
+    name: str, what: str, available: int, n_non_expert: int, n_imperfect_expert: int, imperfect_expert_given: bool
+) -> tuple[int, int]:
+    """(non-expert, expert) episode counts of D^I when the non-expert dataset holds fewer episodes than the task's
+    default count: all of them, and the expert part scaled to keep the paper's ratio (unless given); with a warning."""
+    import warnings
+
+    if available >= n_non_expert:
+        return n_non_expert, n_imperfect_expert
+    if imperfect_expert_given:
+        kept = f"D^I takes all {available} of them with the {n_imperfect_expert} expert episodes asked for"
+    else:
+        scaled = max(1, round(n_imperfect_expert * available / n_non_expert))
+        kept = (
+            f"D^I keeps the paper's ratio ({n_imperfect_expert}:{n_non_expert}) with {scaled} expert and all {available} "
+            "non-expert episodes"
+        )
+        n_imperfect_expert = scaled
+    warnings.warn(
+        f"{what} holds {available} episodes, fewer than the {n_non_expert} task {name} takes: {kept}. Pass n_non_expert "
+        "and n_imperfect_expert to choose the counts.",
+        UserWarning,
+        stacklevel=3,
+    )
+    return available, n_imperfect_expert
 
 
 def _steps_for_fraction(data: Transitions, order: np.ndarray, steps_needed: int, what: str) -> np.ndarray:
@@ -90,19 +119,19 @@ def _steps_for_fraction(data: Transitions, order: np.ndarray, steps_needed: int,
 def _non_expert_episodes(
     others: Transitions,
     order: np.ndarray,
-    kind: str,
+    what: str,
     n_non_expert: int | None,
     non_expert_fraction: float | None,
     expert_steps: int,
+    local: bool,
 ) -> np.ndarray:
     """Positions of the non-expert episodes of D^I: a count, a fraction of D^I's transitions, or all (None)."""
-    what = f"The {kind} dataset"
     if non_expert_fraction is not None:
         if not 0.0 < non_expert_fraction < 1.0 or expert_steps == 0:
             raise DataError("non_expert_fraction must lie in (0, 1), with n_imperfect_expert > 0 expert episodes in D^I.")
         needed = int(np.ceil(expert_steps * non_expert_fraction / (1.0 - non_expert_fraction) - 1e-6))
         return _steps_for_fraction(others, order, needed, what)
-    return order if n_non_expert is None else _take(order, n_non_expert, what)
+    return order if n_non_expert is None else _take(order, n_non_expert, what, local)
 
 
 def _load(env_id: str | None, kind: str, dataset: str | MinariDataset | None, namespace: str, embedded: bool) -> Transitions:
@@ -155,6 +184,7 @@ def make_task(
     if env_id is not None and (expert_dataset is None or non_expert_dataset is None) and not embedded:
         check_env(env_id)
     scale = EMBEDDED_SCALE if embedded else 1.0
+    imperfect_expert_given, non_expert_given = n_imperfect_expert is not None, n_non_expert is not None
     if n_imperfect_expert is None:
         n_imperfect_expert = 0 if kind == "replay" else round(400 * scale)
     if n_non_expert is None and default_count is not None:
@@ -162,16 +192,23 @@ def make_task(
     rng = None if seed is None else np.random.default_rng(seed)
 
     experts = _load(env_id, "expert", expert_dataset, namespace, embedded)
-    order = _order(experts.n_episodes, rng)
-    chosen = _take(order, n_expert + n_imperfect_expert, "The expert dataset")
-    expert_data = select_episodes(experts, chosen[:n_expert]).with_source(SOURCE_EXPERT)
     others = _load(env_id, kind, non_expert_dataset, namespace, embedded)
+    what = f"The {kind} dataset" + (f" {non_expert_dataset}" if isinstance(non_expert_dataset, str) else "")
+    if n_non_expert is not None and not non_expert_given and non_expert_fraction is None:
+        n_non_expert, n_imperfect_expert = _fit_to_available(
+            name, what, others.n_episodes, n_non_expert, n_imperfect_expert, imperfect_expert_given
+        )
+    order = _order(experts.n_episodes, rng)
+    chosen = _take(order, n_expert + n_imperfect_expert, "The expert dataset", local=expert_dataset is None)
+    expert_data = select_episodes(experts, chosen[:n_expert]).with_source(SOURCE_EXPERT)
     other_order = _order(others.n_episodes, rng)
     parts = []
     if n_imperfect_expert > 0:
         parts.append(select_episodes(experts, chosen[n_expert:]).with_source(SOURCE_EXPERT))
     expert_steps = sum(len(p) for p in parts)
-    picked = _non_expert_episodes(others, other_order, kind, n_non_expert, non_expert_fraction, expert_steps)
+    picked = _non_expert_episodes(
+        others, other_order, what, n_non_expert, non_expert_fraction, expert_steps, local=non_expert_dataset is None
+    )
     if len(picked) > 0:  # n_non_expert=0 (or fraction 0): D^I holds expert episodes only
         parts.append(select_episodes(others, picked).with_source(SOURCE_NON_EXPERT))
     if not parts:
@@ -210,7 +247,13 @@ def reference_scores(
         metadata = dataset.storage.metadata
     low, high = metadata.get("ref_min_score"), metadata.get("ref_max_score")
     if low is None or high is None:
-        raise DataError(f"'{env_or_dataset}' has no ref_min_score/ref_max_score metadata: pass a dataset with both.")
+        name = env_or_dataset if isinstance(env_or_dataset, str) else metadata.get("dataset_id", "the dataset")
+        raise DataError(
+            f"'{name}' has no ref_min_score/ref_max_score metadata, which normalized scores need: add them "
+            f"(minari.load_dataset('{name}').storage.update_metadata({{'ref_min_score': <random policy's mean return>, "
+            "'ref_max_score': <expert's mean return>}})), or use expert data that has both (`sb3-demodice collect` "
+            "writes them)."
+        )
     return float(low), float(high)
 
 

@@ -207,6 +207,7 @@ class OfflineExperimentManager(ExperimentManager):
             raise DataError(NORMALIZE_MESSAGE)
         self.data_spec = {key: hyperparams.pop(key) for key in DATA_KEYS if key in hyperparams}
         data = resolve_data(self.env_name.gym_id, self.seed, self.data_spec)
+        self.normalize_returns(np.zeros(1))  # no reference returns: fail now, not at the first evaluation
         self.data_summary = data_summary(data)
         hyperparams.update(data)
         return super()._preprocess_hyperparams(hyperparams)
