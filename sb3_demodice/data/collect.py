@@ -242,6 +242,7 @@ def collect(
     progress_bar: bool = True,
     command: str | None = None,
     expert_actions: str = "sampled",
+    trust_expert_model: bool = False,
 ) -> CollectReport:
     """Write the paper's four datasets of ``env_id`` as local Minari datasets ``<namespace>/<env>/<kind>-v0``.
 
@@ -265,6 +266,8 @@ def collect(
     :param command: the command line recorded in the metadata
     :param expert_actions: ``"sampled"`` (default, as Minari and D4RL) or ``"deterministic"``: how the trained
         expert and the medium policies act while recorded (a scripted expert is always deterministic)
+    :param trust_expert_model: load ``expert_model`` with SB3's ``load``, which runs the code pickled in it; by
+        default it is loaded without unpickling (:func:`~sb3_demodice.safe_load.safe_load`)
     """
     import minari
 
@@ -293,7 +296,9 @@ def collect(
         return report
 
     run_dir = Path(work_dir or Path("logs") / "experts" / f"{env_id}_{algo}_seed{seed}").resolve()
-    policies, trained = _expert(env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar)
+    policies, trained = _expert(
+        env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar, trust_expert_model
+    )
     if trained is not None:  # on-policy algorithms round the budget up to whole rollouts
         report.train_seconds, steps = trained.seconds, trained.model.num_timesteps
     evaluation = _evaluate_expert(env_id, policies, seed + _SEED_OFFSETS["gate"])
@@ -404,12 +409,13 @@ def _expert(
     seed: int,
     hyperparams: dict[str, Any],
     progress_bar: bool,
+    trust_expert_model: bool = False,
 ) -> tuple[dict[str, BatchPolicyFn], TrainedExpert | None]:
     """The expert as batched policies per action mode, and its training run (``None`` for a scripted expert)."""
     if algo == "scripted":
         return {"deterministic": scripted_policy(env_id)}, None
     if expert_model is not None:
-        trained = TrainedExpert(load_model(expert_model, algo, env_id), None, [], 0.0)
+        trained = TrainedExpert(load_model(expert_model, algo, env_id, trust=trust_expert_model), None, [], 0.0)
     else:
         trained = train_expert(
             env_id, algo, steps, run_dir, seed, hyperparams, max(steps // 10, 1000), progress_bar, max(steps // 20, 1000)

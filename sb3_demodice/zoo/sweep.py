@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import json
-import os
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -27,6 +26,7 @@ import numpy as np
 import yaml
 
 from sb3_demodice.common.extras import require
+from sb3_demodice.zoo.safe_yaml import load_zoo_yaml
 
 #: Final score: mean over this many last evaluations (one 10-episode evaluation is noisy).
 LAST_K = 3
@@ -131,11 +131,16 @@ class Sweep:
         return todo
 
     def write(self, result: dict[str, Any]) -> Path:
-        """Store one result atomically (a half-written file never counts as finished)."""
+        """Store one result atomically (a half-written file never counts as finished), without machine paths: the
+        run folder relative to the log folder, no host name."""
         self.results_dir.mkdir(parents=True, exist_ok=True)
         path = self.results_dir / f"{result['name']}.json"
+        stored = {key: value for key, value in result.items() if key != "host"}
+        run_dir = Path(result.get("run_dir", ""))
+        if run_dir.is_absolute() and run_dir.is_relative_to(self.log_folder):
+            stored["run_dir"] = str(run_dir.relative_to(self.log_folder))
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(result, indent=1, default=str))
+        tmp.write_text(json.dumps(stored, indent=1, default=str))
         tmp.replace(path)
         return path
 
@@ -177,8 +182,8 @@ def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
             raise ValueError(f"{run_dir}/evaluations.npz has no normalized_scores: it was not written by sb3-demodice.")
         timesteps, returns, scores = data["timesteps"], data["results"], data["normalized_scores"]
     params_dir = next(p for p in run_dir.iterdir() if (p / "config.yml").is_file())
-    config = dict(yaml.load((params_dir / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
-    args = dict(yaml.load((params_dir / "args.yml").read_text(), Loader=yaml.UnsafeLoader))
+    config = dict(load_zoo_yaml(params_dir / "config.yml"))
+    args = dict(load_zoo_yaml(params_dir / "args.yml"))
     data_file = params_dir / "data.yml"
     return {
         "algo": args["algo"],
@@ -217,7 +222,7 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
     result = run_result(run_dir, last_k)
     result.update(
         name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), versions=_versions(),
-        host=os.uname().nodename, seconds=time.perf_counter() - start,
+        seconds=time.perf_counter() - start,
     )  # fmt: skip
     return result
 
