@@ -44,8 +44,8 @@ EXPERT_ACTIONS = ("sampled", "deterministic")
 
 @dataclass(frozen=True)
 class EnvDefaults:
-    """Per-env defaults of ``collect``, chosen so each env of the local suite regenerates on a 2-core CPU: under 15
-    minutes for each small env, about 2.2 hours of one core for HalfCheetah-v5 (its SAC expert).
+    """Per-env defaults of ``collect``, chosen so each env of the local suite regenerates on a 2-core CPU: minutes
+    for each small env, about 45 minutes of one core for HalfCheetah-v5 (its SAC expert ~37, the datasets ~6).
 
     :param expert: the default expert: ``"sac"``, ``"ppo"`` or ``"scripted"``
     :param training: per algorithm, (training budget in env steps, keyword arguments of the SB3 algorithm);
