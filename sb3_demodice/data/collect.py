@@ -440,19 +440,24 @@ def _medium_policy(
     or the training snapshot or random-action mixture of the trained expert closest to ``medium_score``; snapshots act
     like the expert (``expert_actions``)."""
     space = gym.make(env_id).action_space
+    assert isinstance(space, gym.spaces.Box)  # check_env refused any other action space
     if algo == "scripted":
         medium = epsilon_random(policy, space, medium_epsilon, seed)
         how = f"the scripted expert with a uniform random action with probability {medium_epsilon}"
         return medium, how, f"{env_id} scripted expert, epsilon-random ({medium_epsilon})"
     deterministic = expert_actions == "deterministic"
-    candidates: dict[str, Callable[[], BatchPolicyFn]] = {
-        f"training snapshot {path.stem}": lambda path=path: model_policy(load_model(path, algo, env_id), deterministic)
-        for path in (trained.snapshots if trained is not None else [])
+
+    def snapshot(path: Path) -> Callable[[], BatchPolicyFn]:
+        return lambda: model_policy(load_model(path, algo, env_id), deterministic)
+
+    def mixture(eps: float) -> Callable[[], BatchPolicyFn]:
+        return lambda: epsilon_random(policy, space, eps, seed)
+
+    candidates = {
+        f"training snapshot {path.stem}": snapshot(path) for path in (trained.snapshots if trained is not None else [])
     }
     for eps in MEDIUM_EPSILONS:
-        candidates[f"the expert with a uniform random action with probability {eps}"] = lambda eps=eps: epsilon_random(
-            policy, space, eps, seed
-        )
+        candidates[f"the expert with a uniform random action with probability {eps}"] = mixture(eps)
     medium, name, how = closest_to_score(candidates, env_id, refs, medium_score, seed + _SEED_OFFSETS["snapshot_eval"])
     algorithm_name = f"SB3 {algo.upper()} {name.removeprefix('the ')} ({expert_actions} actions)"
     return medium, f"{expert_actions} actions of {how}", algorithm_name
