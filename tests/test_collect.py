@@ -13,7 +13,7 @@ from stable_baselines3 import SAC
 
 from sb3_demodice.cli import main
 from sb3_demodice.data.collect import REFERENCE_RETURNS, check_expert, collect, expert_gate, reference_return
-from sb3_demodice.data.experts import TransitionRecorder, save_checkpoint, train_expert
+from sb3_demodice.data.experts import RecordedEpisode, TransitionRecorder, save_checkpoint, train_expert
 from sb3_demodice.data.minari import minari_transitions
 from sb3_demodice.data.rollouts import episode_returns, rollout_batched, rollout_episodes, scripted_policy
 from sb3_demodice.data.scripted import pendulum_swing_up
@@ -192,6 +192,26 @@ def test_recording_splits_terminations_and_resumes(tmp_path: Path) -> None:
     assert all(len(ep.observations) == len(ep.actions) + 1 for ep in trained.recording)
     assert sum(ep.terminated for ep in trained.recording) >= len(trained.recording) - 2  # random actions fall fast
     assert [p.name for p in trained.snapshots][-1] == "step_300.zip"
+
+
+def test_recording_loads_each_array_once(tmp_path: Path) -> None:
+    """Episodes of a loaded recording are views of one array per field, not each of a fresh copy of the whole file
+    (a 200k-step recording of 4000 episodes once took 20 GB that way)."""
+    recorder = TransitionRecorder()
+    for i in range(30):
+        recorder.episodes.append(
+            RecordedEpisode([np.full(3, i, np.float32)] * 3, [np.zeros(1, np.float32)] * 2, [1.0, 2.0], bool(i % 2))
+        )
+    recorder.save(tmp_path / "rec.npz")
+    loaded = TransitionRecorder.load(tmp_path / "rec.npz")
+
+    def root(array: np.ndarray) -> np.ndarray:
+        while array.base is not None and isinstance(array.base, np.ndarray):
+            array = array.base
+        return array
+
+    assert len({id(root(ep.observations[0])) for ep in loaded}) == 1
+    assert [ep.observations[1][0] for ep in loaded] == list(range(30)) and loaded[1].terminated and not loaded[0].terminated
 
 
 def test_longer_budget_trains_the_finished_expert_on(tmp_path: Path) -> None:

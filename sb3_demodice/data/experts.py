@@ -95,20 +95,21 @@ class TransitionRecorder(BaseCallback):
     @staticmethod
     def load(path: Path) -> list[RecordedEpisode]:
         """Read a recording written by :meth:`save`."""
-        with np.load(path) as data:
-            episodes, obs_start, step_start = [], 0, 0
-            for length, terminated in zip(data["lengths"], data["terminated"], strict=True):
-                obs = data["observations"][obs_start : obs_start + length + 1]
-                episodes.append(
-                    RecordedEpisode(
-                        list(obs),
-                        list(data["actions"][step_start : step_start + length]),
-                        data["rewards"][step_start : step_start + length].tolist(),
-                        bool(terminated),
-                    )
+        with np.load(path) as data:  # each access of an NpzFile key reads (and allocates) the whole array again
+            observations, actions, rewards = data["observations"], data["actions"], data["rewards"]
+            lengths, terminations = data["lengths"], data["terminated"]
+        episodes, obs_start, step_start = [], 0, 0
+        for length, terminated in zip(lengths, terminations, strict=True):
+            episodes.append(
+                RecordedEpisode(
+                    list(observations[obs_start : obs_start + length + 1]),
+                    list(actions[step_start : step_start + length]),
+                    rewards[step_start : step_start + length].tolist(),
+                    bool(terminated),
                 )
-                obs_start += length + 1
-                step_start += length
+            )
+            obs_start += length + 1
+            step_start += length
         return episodes
 
 
