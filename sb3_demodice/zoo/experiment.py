@@ -223,7 +223,14 @@ class OfflineExperimentManager(ExperimentManager):
             raise DataError(NORMALIZE_MESSAGE)
         self.data_spec = {key: hyperparams.pop(key) for key in DATA_KEYS if key in hyperparams}
         data = resolve_data(self.env_name.gym_id, self.seed, self.data_spec)
-        self.normalize_returns(np.zeros(1))  # no reference returns: fail now, not at the first evaluation
+        if self.eval_freq > 0:  # evaluations report normalized scores: without reference returns, fail now
+            try:
+                self.normalize_returns(np.zeros(1))
+            except DataError as err:
+                raise DataError(
+                    f"Evaluations report normalized scores, which need the expert data's reference returns: {err} "
+                    "Or pass --eval-freq -1 to train without evaluations."
+                ) from None
         self.data_summary = data_summary(data)
         hyperparams.update(data)
         return super()._preprocess_hyperparams(hyperparams)
