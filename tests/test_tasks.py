@@ -79,8 +79,8 @@ def test_dataset_ids_are_parameters(pendulum_datasets: dict[str, str]) -> None:
 
 @pytest.fixture(scope="module")
 def official_ids(minari_root: Path) -> dict[str, str]:
-    """Stand-ins of Minari's mujoco/halfcheetah/expert-v0 and random-v0 under their official ids and episode counts
-    (1000 each), with 2-step episodes so they are cheap to write."""
+    """Stand-ins of Minari's mujoco/halfcheetah/expert-v0 and random-v0 under their official ids, 1000 episodes each
+    (1M steps of 1000-step episodes), with 2-step episodes so they are cheap to write."""
     from minari.data_collector import EpisodeBuffer
 
     env = gym.make("HalfCheetah-v5")
