@@ -1,5 +1,6 @@
 """sb3-demodice: offline imitation from few expert and many imperfect demonstrations, on Stable-Baselines3."""
 
+from sb3_demodice.batched import BatchedRuns, train_members
 from sb3_demodice.bc import BC
 from sb3_demodice.bcnd import BCND
 from sb3_demodice.common.offline_algorithm import NonFiniteError, OfflineAlgorithm
@@ -15,6 +16,7 @@ __all__ = [
     "BC",
     "BCND",
     "ISWBC",
+    "BatchedRuns",
     "DataError",
     "DemoDICE",
     "NonFiniteError",
@@ -23,4 +25,5 @@ __all__ = [
     "ValueDICE",
     "__version__",
     "load_transitions",
+    "train_members",
 ]
