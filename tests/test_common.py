@@ -17,6 +17,8 @@ from stable_baselines3.common.monitor import Monitor
 
 from sb3_demodice import BC, BCND, ISWBC, DataError, DemoDICE, NonFiniteError, ValueDICE
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
+from sb3_demodice.data.loader import load_transitions
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN
 
 SMALL = {"policy_kwargs": {"net_arch": [32]}, "batch_size": 32}
 
@@ -57,7 +59,7 @@ def test_save_load_predicts_identically_without_env_and_continues_training(algo,
     # with env and data again, training continues from the saved optimizer state
     resumed = cls.load(tmp_path / "model.zip", env="Pendulum-v1", expert_data=pendulum_datasets["expert"],
                        imperfect_data=pendulum_datasets["random"])  # fmt: skip
-    for name in model._optimizer_names:
+    for name in model.optimizer_names:
         saved = getattr(model, f"{name}_optimizer").state_dict()["state"]
         restored = getattr(resumed, f"{name}_optimizer").state_dict()["state"]
         assert saved.keys() == restored.keys() and all(th.equal(saved[k]["exp_avg"], restored[k]["exp_avg"]) for k in saved)
@@ -153,7 +155,7 @@ def test_learning_rate_schedule_advances_and_logs_reach_csv_and_tensorboard(algo
     with open(tmp_path / "progress.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["time/total_timesteps"]) for r in rows] == [10, 20, 30]
-    name = model._optimizer_names[0]  # the actor's (or BCND's policies') optimizer follows `learning_rate`
+    name = model.optimizer_names[0]  # the actor's (or BCND's policies') optimizer follows `learning_rate`
     lrs = [float(r[f"train/{name}_learning_rate"]) for r in rows]
     assert lrs[0] > lrs[1] > lrs[2] > 0
     losses = [k for k in rows[0] if k.startswith("train/") and k.endswith("loss")]
@@ -224,8 +226,22 @@ def test_tensorboard_runs_are_named_after_the_algorithm(algo, pendulum_datasets,
 def test_adam_is_fused_by_default_and_optimizer_kwargs_override_it(algo, pendulum_datasets):
     cls, kwargs = algo
     model = make(cls, kwargs, pendulum_datasets)
-    for name in model._optimizer_names:
+    for name in model.optimizer_names:
         assert getattr(model, f"{name}_optimizer").defaults["fused"] is True
     plain = make(cls, kwargs, pendulum_datasets, policy_kwargs={"net_arch": [32], "optimizer_kwargs": {}})
-    for name in plain._optimizer_names:
+    for name in plain.optimizer_names:
         assert not getattr(plain, f"{name}_optimizer").defaults["fused"]
+
+
+def test_the_callers_data_is_left_as_it_is(algo, pendulum_datasets):
+    """The model labels unlabelled expert rows and lays the data out for its networks in new arrays only."""
+    cls, kwargs = algo
+    expert, imperfect = load_transitions(pendulum_datasets["expert"]), load_transitions(pendulum_datasets["random"])
+    before = {name: (getattr(expert, name).copy(), getattr(imperfect, name).copy()) for name in ("observations", "source")}
+    assert (expert.source == SOURCE_UNKNOWN).all()
+    model = cls("MlpPolicy", "Pendulum-v1", expert, imperfect, **{"seed": 0, **SMALL, **kwargs})
+    model.learn(5)
+    for name, (expert_before, imperfect_before) in before.items():
+        np.testing.assert_array_equal(getattr(expert, name), expert_before)
+        np.testing.assert_array_equal(getattr(imperfect, name), imperfect_before)
+    assert (model.expert_data.source == SOURCE_EXPERT).all()
