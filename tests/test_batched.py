@@ -63,7 +63,7 @@ def test_members_are_the_standalone_runs(case, pendulum_datasets):
         th.testing.assert_close(flat(member), flat(model), rtol=0, atol=2e-6)
         moved = (flat(member) - flat(standalone(algo, pendulum_datasets, 0, shared, per_member, member.seed))).abs().max()
         assert moved > 1e-4  # the comparison is not between untrained models
-        for name in member._optimizer_names:  # the optimizer state is the member's own again
+        for name in member.optimizer_names:  # the optimizer state is the member's own again
             a, b = getattr(member, f"{name}_optimizer"), getattr(model, f"{name}_optimizer")
             assert a.param_groups[0]["lr"] == pytest.approx(b.param_groups[0]["lr"])
             for p, q in zip(a.param_groups[0]["params"], b.param_groups[0]["params"], strict=True):

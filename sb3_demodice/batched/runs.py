@@ -367,7 +367,6 @@ def train_members(
     if wrong:
         raise ValueError(f"{wrong} can not differ between members of one batch; per-member settings are {list(allowed)}.")
     expert = load_transitions(expert_data, source=SOURCE_EXPERT)
-    expert.source[expert.source == SOURCE_UNKNOWN] = SOURCE_EXPERT
     imperfect = load_transitions(imperfect_data, source=SOURCE_UNKNOWN)
     models = []
     for i, seed in enumerate(seeds):

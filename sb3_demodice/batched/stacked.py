@@ -28,7 +28,7 @@ class StackedParameters:
 
     def __init__(self, models: Sequence[OfflineAlgorithm]) -> None:
         self.models = list(models)
-        self.names = list(models[0]._optimizer_names)
+        self.names = list(models[0].optimizer_names)
         self.groups: dict[str, list[th.Tensor]] = {}
         self._leaf_of: dict[int, th.Tensor] = {}
         for name in self.names:
