@@ -3,9 +3,11 @@ fraction of this machine's measured dense float32 matmul rate that this achieves
 
     python benchmarks/throughput.py                 # every registered algorithm, 1 thread
     python benchmarks/throughput.py --algos DemoDICE --seconds 30
+    python benchmarks/throughput.py --batched       # K members in one BatchedRuns vs standalone runs, one run
 
-Writes benchmarks/results/throughput.json. To add an algorithm, register a constructor and an analytic FLOP count
-in ``ALGORITHMS``. Data are random arrays in Pendulum-v1's spaces: the cost of an update does not depend on them.
+Writes benchmarks/results/throughput.json (``--batched``: throughput_batched.json). To add an algorithm, register a
+constructor and an analytic FLOP count in ``ALGORITHMS``. Data are random arrays in Pendulum-v1's spaces: the cost
+of an update does not depend on them.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ from torch import nn
 from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from sb3_demodice import BCND, ISWBC, DemoDICE, ValueDICE
+from sb3_demodice import BC, BCND, ISWBC, BatchedRuns, DemoDICE, ValueDICE
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 
 RESULTS = Path(__file__).parent / "results" / "throughput.json"
+BATCHED_RESULTS = Path(__file__).parent / "results" / "throughput_batched.json"
 ENV_ID = "Pendulum-v1"
 
 
@@ -200,13 +203,144 @@ def measure(entry: Entry, seconds: float, peak: tuple[float, float]) -> dict[str
     }
 
 
+#: The batched configurations: (algorithm, net_arch, K values); K = 1 is one standalone run's ``learn``.
+BATCHED_CONFIGS: list[tuple[str, list[int], list[int]]] = [
+    ("DemoDICE", [256, 256], [1, 2, 5, 8]),
+    ("DemoDICE", [64, 64], [1, 2, 4, 8, 16]),
+    ("BC", [256, 256], [1, 8]),
+]
+#: The paper's budget: 1e6 updates of 5 seeds at [256, 256].
+PAPER_UPDATES, PAPER_SEEDS = 1_000_000, 5
+
+
+def _member(algo: str, net: list[int], seed: int, env: gym.Env, data: tuple[dict, dict]) -> OfflineAlgorithm:
+    cls = {"DemoDICE": DemoDICE, "BC": BC}[algo]
+    return cls("MlpPolicy", env, *data, seed=seed, policy_kwargs={"net_arch": net})
+
+
+def batched_throughput(algo: str, net: list[int], ks: list[int], seconds: float) -> dict[str, Any]:
+    """Member-updates/s of one standalone run (K = 1, its own ``learn``) and of ``BatchedRuns`` of each K.
+
+    The configurations are timed in interleaved rounds of short ``learn`` calls, so a shared, noisy CPU slows each
+    about as much; rates in wall and in CPU (process) time. A standalone run's rate is also the rate of K standalone
+    runs one after the other.
+    """
+    env = gym.make(ENV_ID)
+    data = (random_data(env, 2000, 0), random_data(env, 20000, 1))
+    learners: dict[int, Any] = {}
+    for k in ks:
+        learners[k] = (
+            _member(algo, net, 0, env, data) if k == 1 else BatchedRuns([_member(algo, net, s, env, data) for s in range(k)])
+        )
+        learners[k].learn(3, log_interval=0)
+    totals = {k: [0, 0.0, 0.0] for k in ks}  # member-updates, wall, cpu
+    rounds = 4
+    for _ in range(rounds):
+        for k in ks:
+            steps = max(2, int(seconds / rounds / len(ks) * totals[k][0] / max(totals[k][1], 1e-9) / k)) if totals[k][1] else 2
+            start, start_cpu = time.perf_counter(), time.process_time()
+            learners[k].learn(steps, log_interval=0, reset_num_timesteps=False)
+            totals[k][0] += steps * k
+            totals[k][1] += time.perf_counter() - start
+            totals[k][2] += time.process_time() - start_cpu
+    base_wall, base_cpu = totals[ks[0]][0] / totals[ks[0]][1], totals[ks[0]][0] / totals[ks[0]][2]
+    rows = {}
+    for k in ks:
+        n, wall, cpu = totals[k]
+        rows[str(k)] = {
+            "member_updates_per_s": n / wall,
+            "member_updates_per_cpu_s": n / cpu,
+            "ratio_wall": n / wall / base_wall,
+            "ratio_cpu": n / cpu / base_cpu,
+            "member_updates_timed": n,
+        }
+    return {"algo": algo, "net_arch": net, "batch_size": learners[ks[0]].batch_size if ks[0] == 1 else None, "K": rows}
+
+
+def memory_child(algo: str, net: list[int], k: int) -> None:
+    """Print the peak RSS (MiB) after building K members and training them 3 steps (run in a fresh process)."""
+    import resource
+
+    env = gym.make(ENV_ID)
+    data = (random_data(env, 2000, 0), random_data(env, 20000, 1))
+    members = [_member(algo, net, s, env, data) for s in range(k)]
+    state = sum(p.numel() for p in members[0].policy.parameters()) * 4 * 3  # parameters, Adam's two moments
+    (members[0] if k == 1 else BatchedRuns(members)).learn(3, log_interval=0)
+    print(json.dumps({"peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "state_mib": state / 2**20}))
+
+
+def peak_memory(algo: str, net: list[int], ks: list[int]) -> dict[str, Any]:
+    import subprocess
+    import sys
+
+    rows = {}
+    for k in ks:
+        out = (
+            subprocess.run(
+                [sys.executable, __file__, "--memory-child", algo, str(k), *map(str, net)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            .stdout.strip()
+            .splitlines()[-1]
+        )
+        rows[str(k)] = json.loads(out)
+    return rows
+
+
+def batched_main(seconds: float) -> None:
+    rates = {str(shape): matmul_rate(shape, 3.0) for shape in [(1024, 1024, 1024), (768, 256, 256)]}
+    peak = max(wall for wall, _ in rates.values()), max(cpu for _, cpu in rates.values())
+    single = measure(ALGORITHMS["DemoDICE"], seconds / 2, peak)
+    print("standalone DemoDICE [256, 256]:", json.dumps(single), flush=True)
+    report: dict[str, Any] = {
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "threads": th.get_num_threads(),
+            "torch": th.__version__,
+        },
+        "roofline_gflop_per_s": {"wall": peak[0] / 1e9, "cpu_time": peak[1] / 1e9},
+        "standalone_demodice_256": single,
+        "batched": [],
+        "peak_rss": {},
+    }
+    for algo, net, ks in BATCHED_CONFIGS:
+        row = batched_throughput(algo, net, ks, seconds)
+        report["batched"].append(row)
+        print(json.dumps(row), flush=True)
+    report["peak_rss"]["DemoDICE [256, 256]"] = peak_memory("DemoDICE", [256, 256], [1, 5])
+    print(json.dumps(report["peak_rss"]), flush=True)
+    wide = report["batched"][0]["K"]
+    best = max(wide.values(), key=lambda r: r["member_updates_per_s"])
+    report["paper_budget_hours"] = {
+        "standalone": PAPER_UPDATES * PAPER_SEEDS / wide["1"]["member_updates_per_s"] / 3600,
+        "batched_best_K": PAPER_UPDATES * PAPER_SEEDS / best["member_updates_per_s"] / 3600,
+        "batched_K5": PAPER_UPDATES * PAPER_SEEDS / wide["5"]["member_updates_per_s"] / 3600,
+    }
+    print(json.dumps(report["paper_budget_hours"]))
+    BATCHED_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    tmp = BATCHED_RESULTS.with_suffix(".tmp")
+    tmp.write_text(json.dumps(report, indent=1) + "\n")
+    tmp.replace(BATCHED_RESULTS)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algos", nargs="*", default=list(ALGORITHMS))
     parser.add_argument("--seconds", type=float, default=20.0, help="timed learn() seconds per algorithm")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--batched", action="store_true", help="K batched members against standalone runs")
+    parser.add_argument("--memory-child", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    if args.memory_child:
+        algo, k, *net = args.memory_child
+        memory_child(algo, [int(n) for n in net], int(k))
+        return
+    if args.batched:
+        batched_main(args.seconds)
+        return
     # The update's largest matmuls are (3B, 256) @ (256, 256); a big square one shows the kernel's best.
     rates = {str(shape): matmul_rate(shape, 3.0) for shape in [(1024, 1024, 1024), (768, 256, 256)]}
     peak = max(wall for wall, _ in rates.values()), max(cpu for _, cpu in rates.values())

@@ -310,7 +310,9 @@ def _setting(model: OfflineAlgorithm, name: str) -> Any:
 
 
 def batch_key(model: OfflineAlgorithm) -> tuple[Any, ...]:
-    """What must be equal for models to share a batch: algorithm, spaces, architecture, data, shared settings, step.
+    """What must be equal for models to share a batch: algorithm, spaces, architecture, shared settings, step.
+
+    The data may differ (each member samples its own rows; members on the same data share them).
 
     Runs with equal keys can be trained by one :class:`BatchedRuns` (a sweep groups its runs by this key).
     """

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import Any, ClassVar, NamedTuple
 
+import numpy as np
 import torch as th
 from torch.nn import functional as nnf
 
@@ -21,7 +22,7 @@ from sb3_demodice.common.buffers import TransitionBuffer, is_absorbing
 from sb3_demodice.common.losses import discriminator_reward
 from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.common.policies import _HALF_LOG_2PI, LOG_STD_MAX, LOG_STD_MIN, MEAN_MAX, MEAN_MIN
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, Transitions
 from sb3_demodice.demodice import DemoDICE
 from sb3_demodice.iswbc import ISWBC
 from sb3_demodice.valuedice import ValueDICE
@@ -50,9 +51,8 @@ class BatchedUpdate:
         lead = models[0]
         self.device = lead.device
         self.batch_size = lead.batch_size
-        lead._prepare_buffers()
-        self.expert: TransitionBuffer = lead.expert_buffer
-        self.union: TransitionBuffer = lead.union_buffer
+        self._position = {id(m): i for i, m in enumerate(models)}
+        self.expert, self.union = member_buffers(models)
         self.actor = lead.policy.actor
         with th.no_grad():
             # log pi's parameter-free parts, once per transition: atanh(a) and the tanh Jacobian term (N, A), (N,)
@@ -78,8 +78,11 @@ class BatchedUpdate:
 
     # ------------------------------------------------------------------ shared pieces
 
-    def _indices(self, model: OfflineAlgorithm, buffer: TransitionBuffer) -> th.Tensor:
-        return th.randint(0, len(buffer), (self.batch_size,), device=self.device, generator=model.rng)
+    def _indices(self, model: OfflineAlgorithm, buffer: MemberBuffers, initial: bool = False) -> th.Tensor:
+        """Member ``model``'s batch indices into ``buffer`` (its own rows), as its standalone ``sample`` draws them."""
+        i = self._position[id(model)]
+        offsets, sizes = (buffer.initial_offsets, buffer.initial_sizes) if initial else (buffer.offsets, buffer.sizes)
+        return th.randint(0, sizes[i], (self.batch_size,), device=self.device, generator=model.rng) + offsets[i]
 
     def _eps(self, model: OfflineAlgorithm, *shape: int) -> th.Tensor:
         return th.rand(self.batch_size, *shape, device=self.device, generator=model.rng)
@@ -100,7 +103,7 @@ class BatchedUpdate:
             log_std = self.params.leaf(self.actor.log_std).unsqueeze(1).expand_as(mean)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def actor_log_prob(self, buffer: TransitionBuffer, idx: th.Tensor) -> th.Tensor:
+    def actor_log_prob(self, buffer: MemberBuffers, idx: th.Tensor) -> th.Tensor:
         """log pi(a|s) of the squashed actor at rows ``idx`` (K, B) of ``buffer``: (K, B)."""
         mean, log_std = self.actor_dist_params(buffer.observations[idx])
         z = (self._atanh[id(buffer)][idx] - mean) * th.exp(-log_std)
@@ -148,6 +151,68 @@ class BatchedUpdate:
             draws["disc_eps_b"] = self._eps(model, 1)
 
 
+class MemberBuffers(NamedTuple):
+    """The members' transitions in one set of tensors: member i's rows are ``offsets[i]:offsets[i] + sizes[i]``.
+
+    Members on the same data (equal fingerprints and normaliser) share their rows. Fields as
+    :class:`~sb3_demodice.common.buffers.TransitionBuffer`'s, N = all rows.
+    """
+
+    observations: th.Tensor  # (N, D)
+    actions: th.Tensor  # (N, A)
+    next_observations: th.Tensor  # (N, D)
+    terminations: th.Tensor  # (N,)
+    source: th.Tensor  # (N,) int8
+    initial_observations: th.Tensor  # (N0, D)
+    offsets: list[int]
+    sizes: list[int]
+    initial_offsets: list[int]
+    initial_sizes: list[int]
+
+
+def member_buffers(models: Sequence[OfflineAlgorithm]) -> tuple[MemberBuffers, MemberBuffers]:
+    """Each member's expert and union buffers (its ``_prepare_buffers``), gathered into two :class:`MemberBuffers`."""
+    unique: dict[Any, int] = {}
+    owners: list[OfflineAlgorithm] = []
+    slot = []
+    for model in models:
+        expert, imperfect = model.expert_data, model.imperfect_data
+        key = (
+            expert.fingerprint() if isinstance(expert, Transitions) else id(expert),
+            imperfect.fingerprint() if isinstance(imperfect, Transitions) else id(imperfect),
+            model.policy.obs_mean.cpu().numpy().tobytes(),
+            model.policy.obs_std.cpu().numpy().tobytes(),
+        )
+        if key not in unique:
+            unique[key] = len(owners)
+            owners.append(model)
+            model._prepare_buffers()
+        else:  # the same data: its buffers are the owner's (its own ``_absorbing_log_ratio`` too)
+            owner = owners[unique[key]]
+            model.expert_buffer, model.union_buffer = owner.expert_buffer, owner.union_buffer
+            if hasattr(owner, "_absorbing_log_ratio"):
+                model._absorbing_log_ratio = owner._absorbing_log_ratio  # type: ignore[attr-defined]
+        slot.append(unique[key])
+
+    def gather(buffers: list[TransitionBuffer]) -> MemberBuffers:
+        sizes = [len(b) for b in buffers]
+        initial_sizes = [len(b.initial_observations) for b in buffers]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int).tolist()
+        initial_starts = np.concatenate([[0], np.cumsum(initial_sizes)[:-1]]).astype(int).tolist()
+        cat = (
+            (lambda name: getattr(buffers[0], name))
+            if len(buffers) == 1
+            else (lambda name: th.cat([getattr(b, name) for b in buffers]))
+        )
+        return MemberBuffers(
+            cat("observations"), cat("actions"), cat("next_observations"), cat("terminations"), cat("source"),
+            cat("initial_observations"), [starts[j] for j in slot], [sizes[j] for j in slot],
+            [initial_starts[j] for j in slot], [initial_sizes[j] for j in slot],
+        )  # fmt: skip
+
+    return gather([m.expert_buffer for m in owners]), gather([m.union_buffer for m in owners])
+
+
 def _atanh(x: th.Tensor) -> th.Tensor:
     return 0.5 * (x.log1p() - (-x).log1p())
 
@@ -191,7 +256,12 @@ class BatchedDemoDICE(BatchedUpdate):
         self.alpha, self.gamma = self.hyper("alpha"), self.hyper("gamma")
         self.disc_coef = self.hyper("discriminator_gradient_penalty") if self.disc_penalty else None
         self.nu_coef = self.hyper("nu_gradient_penalty")
-        self.log_ratio = models[0]._absorbing_log_ratio
+        # the exact absorbing reward of each member's data (nan: no absorbing row; -inf: D^E never reaches it)
+        ratios = [m._absorbing_log_ratio for m in models]
+        self.ratio_set = th.tensor([[math.isfinite(r)] for r in ratios], device=self.device)
+        self.ratio = th.tensor([[r if math.isfinite(r) else 0.0] for r in ratios], device=self.device)
+        self.ratio_into = th.tensor([[r == -math.inf] for r in ratios], device=self.device)
+        self.any_ratio, self.any_into = bool(self.ratio_set.any()), bool(self.ratio_into.any())
         self.pretrain = models[0].pretrain_discriminator_steps
         self.weight_sums = th.zeros(len(models), 4, device=self.device)
 
@@ -203,9 +273,7 @@ class BatchedDemoDICE(BatchedUpdate):
             return draws
         if self.nu_penalty:
             draws["nu_eps_a"], draws["nu_eps_b"] = self._eps(model, 1), self._eps(model, 1)
-        draws["initial_idx"] = th.randint(
-            0, len(self.union.initial_observations), (self.batch_size,), device=self.device, generator=model.rng
-        )
+        draws["initial_idx"] = self._indices(model, self.union, initial=True)
         return draws
 
     def loss(self, draws: Draws, n_updates: int) -> tuple[th.Tensor, tuple[str, ...], Records]:
@@ -234,11 +302,10 @@ class BatchedDemoDICE(BatchedUpdate):
         union_obs, union_next = self.union.observations[u], self.union.next_observations[u]
         reward = discriminator_reward(union_logits)  # Eq. 14, detached
         into_absorbing = None
-        if not math.isnan(self.log_ratio):
-            if self.log_ratio == -math.inf:
-                into_absorbing = is_absorbing_rows(union_next)
-            else:
-                reward = th.where(is_absorbing_rows(union_obs), self.log_ratio, reward)
+        if self.any_into:
+            into_absorbing = is_absorbing_rows(union_next) & self.ratio_into
+        if self.any_ratio:
+            reward = th.where(is_absorbing_rows(union_obs) & self.ratio_set, self.ratio, reward)
         points = union_obs
         if self.nu_penalty:
             interpolations = [
