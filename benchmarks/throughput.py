@@ -258,15 +258,19 @@ def batched_throughput(algo: str, net: list[int], ks: list[int], seconds: float)
 
 
 def memory_child(algo: str, net: list[int], k: int) -> None:
-    """Print the peak RSS (MiB) after building K members and training them 3 steps (run in a fresh process)."""
+    """Print the peak RSS (MiB) of a fresh process before and after building K members and training them 3 steps,
+    and one member's parameters + Adam moments (MiB)."""
     import resource
 
     env = gym.make(ENV_ID)
     data = (random_data(env, 2000, 0), random_data(env, 20000, 1))
+    _member(algo, [8], 0, env, data).learn(1, log_interval=0)  # imports, allocator and data paths warmed up
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     members = [_member(algo, net, s, env, data) for s in range(k)]
     state = sum(p.numel() for p in members[0].policy.parameters()) * 4 * 3  # parameters, Adam's two moments
     (members[0] if k == 1 else BatchedRuns(members)).learn(3, log_interval=0)
-    print(json.dumps({"peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "state_mib": state / 2**20}))
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"peak_rss_mib": after, "rss_growth_mib": after - before, "member_state_mib": state / 2**20}))
 
 
 def peak_memory(algo: str, net: list[int], ks: list[int]) -> dict[str, Any]:

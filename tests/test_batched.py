@@ -167,3 +167,19 @@ def test_members_that_can_not_share_a_batch_are_refused(pendulum_datasets):
         BatchedRuns([BCND("MlpPolicy", "Pendulum-v1", e, r, n_policies=2, policy_steps=2)])
     models = [BC("MlpPolicy", "Pendulum-v1", e, r, seed=s, beta=b, **SMALL) for s, b in ((0, 0.2), (1, 0.7))]
     assert batch_key(models[0]) == batch_key(models[1])
+
+
+def test_members_on_different_data_sample_their_own(pendulum_datasets):
+    """A sweep's seeds pick different episodes: members on different data (and normalisers) batch too."""
+    e, r = pendulum_datasets["expert"], pendulum_datasets["random"]
+    pairs, seeds = [(e, r), (r, e), (e, r)], [0, 1, 2]
+
+    def build(i: int) -> DemoDICE:
+        return DemoDICE("MlpPolicy", "Pendulum-v1", *pairs[i], seed=seeds[i], **SMALL)
+
+    runs = BatchedRuns([build(i) for i in range(3)]).learn(5)
+    assert runs[0].union_buffer is runs[2].union_buffer and runs[0].union_buffer is not runs[1].union_buffer
+    for i, member in enumerate(runs):
+        model = build(i).learn(5)
+        assert th.equal(member.rng.get_state(), model.rng.get_state())
+        th.testing.assert_close(flat(member), flat(model), rtol=0, atol=2e-6)

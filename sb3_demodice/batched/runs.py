@@ -312,16 +312,13 @@ def _setting(model: OfflineAlgorithm, name: str) -> Any:
 def batch_key(model: OfflineAlgorithm) -> tuple[Any, ...]:
     """What must be equal for models to share a batch: algorithm, spaces, architecture, shared settings, step.
 
-    The data may differ (each member samples its own rows; members on the same data share them).
-
-    Runs with equal keys can be trained by one :class:`BatchedRuns` (a sweep groups its runs by this key).
+    The data may differ (each member samples its own rows; members on the same data share them). Runs with equal keys can be trained by one :class:`BatchedRuns` (a sweep groups its runs by this key).
     """
     update = update_class(type(model))
     policy = model.policy
     constructor = {k: repr(v) for k, v in sorted(policy._get_constructor_parameters().items()) if k != "lr_schedule"}
-    data = tuple(d.fingerprint() if isinstance(d, Transitions) else repr(d) for d in (model.expert_data, model.imperfect_data))
     shared = tuple((name, _setting(model, name)) for name in update.shared)
-    return (type(model).__name__, str(model.device), tuple(constructor.items()), data, shared, model.num_timesteps)
+    return (type(model).__name__, str(model.device), tuple(constructor.items()), shared, model.num_timesteps)
 
 
 def check_batchable(models: Sequence[OfflineAlgorithm]) -> None:
@@ -337,7 +334,7 @@ def check_batchable(models: Sequence[OfflineAlgorithm]) -> None:
             differing = [
                 name
                 for name, a, b in zip(
-                    ("algorithm", "device", "policy", "data", "settings", "step"), reference, key, strict=True
+                    ("algorithm", "device", "policy", "settings", "step"), reference, key, strict=True
                 )
                 if a != b
             ]
