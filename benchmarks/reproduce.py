@@ -223,6 +223,9 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--results-dir", type=Path, default=RESULTS)
     parser.add_argument("-f", "--log-folder", type=Path, default=Path("logs/reproduce"), help="rl-zoo log folders")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--batched", action="store_true", help="train the seeds of each cell as one batched run (BatchedRuns), one worker each"
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the grid size and an estimated time; run nothing")
     parser.add_argument("--table", action="store_true", help="only rebuild table.md and curves.png from the JSON")
     parser.add_argument("--rescore", action="store_true", help="recompute normalized scores from the returns (see rescore)")
@@ -246,7 +249,7 @@ def main() -> None:
     if args.dry_run:
         dry_run(sweep, args.workers)
         return
-    written = run_sweep(sweep, workers=args.workers)
+    written = run_sweep(sweep, workers=args.workers, batched=args.batched)
     print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
     write_table(args.results_dir, grid if whole else None)
 

@@ -80,3 +80,24 @@ def test_ray_backend_on_a_local_instance(tmp_path: Path, pendulum_datasets: dict
     sweep = Sweep(tiny_grid(pendulum_datasets, [0]), tmp_path / "results", tmp_path / "logs")
     (path,) = run_sweep(sweep, backend="ray", workers=1)
     assert json.loads(path.read_text())["eval"]["timesteps"] == [50, 100]
+
+
+@pytest.mark.slow
+def test_batched_sweep_trains_each_cell_as_one_batch(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
+    from sb3_demodice.zoo.sweep import batch_groups
+
+    runs = tiny_grid(pendulum_datasets, [0, 1], algos=("bc@beta=1", "demodice", "bcnd"))
+    groups = batch_groups(runs)
+    assert [[s.name for s in g] for g in groups] == [
+        [r.name for r in runs[:2]],
+        [r.name for r in runs[2:4]],
+        [runs[4].name],
+        [runs[5].name],
+    ]
+    sweep = Sweep(runs[:4], tmp_path / "results", tmp_path / "logs")
+    written = run_sweep(sweep, batched=True)
+    assert sorted(p.name for p in written) == sorted(f"{spec.name}.json" for spec in sweep.runs)
+    for path in written:
+        result = json.loads(path.read_text())
+        assert result["eval"]["timesteps"] == [50, 100] and len(result["batched_with"]) == 1
+        assert (sweep.log_folder / result["run_dir"] / f"{result['env']}.zip").is_file()

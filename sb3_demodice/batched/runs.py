@@ -312,7 +312,8 @@ def _setting(model: OfflineAlgorithm, name: str) -> Any:
 def batch_key(model: OfflineAlgorithm) -> tuple[Any, ...]:
     """What must be equal for models to share a batch: algorithm, spaces, architecture, shared settings, step.
 
-    The data may differ (each member samples its own rows; members on the same data share them). Runs with equal keys can be trained by one :class:`BatchedRuns` (a sweep groups its runs by this key).
+    The data may differ (each member samples its own rows; members on the same data share them). Runs with equal
+    keys can be trained by one :class:`BatchedRuns`.
     """
     update = update_class(type(model))
     policy = model.policy
@@ -333,9 +334,7 @@ def check_batchable(models: Sequence[OfflineAlgorithm]) -> None:
         if key != reference:
             differing = [
                 name
-                for name, a, b in zip(
-                    ("algorithm", "device", "policy", "settings", "step"), reference, key, strict=True
-                )
+                for name, a, b in zip(("algorithm", "device", "policy", "settings", "step"), reference, key, strict=True)
                 if a != b
             ]
             raise ValueError(

@@ -157,7 +157,7 @@ def run_sweep(args: argparse.Namespace) -> None:
         params=tuple(args.hyperparams), conf_dir=args.conf_dir and str(Path(args.conf_dir).resolve()),
     )  # fmt: skip
     sweep = Sweep(runs, Path(args.results_dir), Path(args.log_folder), args.last_k)
-    written = run_sweep(sweep, args.backend, args.workers, args.address)
+    written = run_sweep(sweep, args.backend, args.workers, args.address, batched=args.batched)
     print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
 
 
@@ -179,6 +179,9 @@ def add_sweep(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--workers", type=int, default=1, help="parallel runs (local pool; CPUs of a local Ray instance)")
     parser.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    parser.add_argument(
+        "--batched", action="store_true", help="train the seeds of each cell as one batched run (one worker per cell)"
+    )
     parser.set_defaults(func=run_sweep)
 
 

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager, nullcontext
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 from unittest import mock
 
 import numpy as np
@@ -186,10 +186,22 @@ class OfflineExperimentManager(ExperimentManager):
 
     data_spec: dict[str, Any]
     data_summary: dict[str, dict[str, Any]]
+    #: While :func:`train_batched` sets runs up, each manager hands (itself, its model) here instead of training.
+    deferred: ClassVar[list[tuple[OfflineExperimentManager, OfflineAlgorithm]] | None] = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._claim_save_path(kwargs.get("uuid_str", ""))
+
+    def learn(self, model: Any) -> None:
+        if OfflineExperimentManager.deferred is not None:
+            OfflineExperimentManager.deferred.append((self, model))
+            return
+        super().learn(model)
+
+    def save_trained_model(self, model: Any) -> None:
+        if OfflineExperimentManager.deferred is None:  # a deferred run is saved by train_batched after training
+            super().save_trained_model(model)
 
     def _claim_save_path(self, uuid_str: str) -> None:
         """Take the next free ``<env>_<id>`` folder by an atomic mkdir: concurrent runs never share one (rl_zoo3 races)."""
@@ -317,6 +329,45 @@ def train(argv: Sequence[str]) -> list[Path]:
     with _argv("sb3-demodice train", argv):
         rl_zoo3.train.train()
     return RUN_DIRS[start:]
+
+
+def train_batched(argvs: Sequence[Sequence[str]]) -> list[Path | Exception]:
+    """Several rl_zoo3 ``train`` runs (``argvs``) that can share a batch, trained as one
+    :class:`~sb3_demodice.batched.BatchedRuns`: each run gets the folder, config, callbacks (evaluations with
+    normalized scores) and saved model :func:`train` would give it. Returns, per run, its folder, or the
+    :class:`~sb3_demodice.common.offline_algorithm.NonFiniteError` that stopped it alone (no model is saved then).
+    """
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_demodice.batched import BatchedRuns
+
+    register()
+    captured: list[tuple[OfflineExperimentManager, OfflineAlgorithm]] = []
+    OfflineExperimentManager.deferred = captured
+    try:
+        for argv in argvs:
+            with _argv("sb3-demodice train", argv):
+                rl_zoo3.train.train()
+    finally:
+        OfflineExperimentManager.deferred = None
+    managers = [manager for manager, _ in captured]
+    steps = {manager.n_timesteps for manager in managers}
+    if len(steps) != 1:
+        raise ValueError(f"Runs trained together need one n_timesteps, got {sorted(steps)}.")
+    runs = BatchedRuns([model for _, model in captured])
+    interval = managers[0].log_interval
+    callbacks = [CallbackList(list(m.callbacks)) if m.callbacks else None for m in managers]
+    runs.learn(steps.pop(), callback=callbacks, log_interval=interval if interval > -1 else 1000 if interval == -1 else 0)
+    results: list[Path | Exception] = []
+    for i, (manager, model) in enumerate(captured):
+        if model.env is not None:
+            model.env.close()
+        if i in runs.errors:
+            results.append(runs.errors[i])
+            continue
+        manager.save_trained_model(model)
+        results.append(Path(manager.save_path))
+    return results
 
 
 #: Keys of a run folder's ``config.yml`` that make rl_zoo3's ``enjoy`` import a named class or unpickle a file

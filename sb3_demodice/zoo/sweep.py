@@ -227,13 +227,72 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
     return result
 
 
-def run_sweep(sweep: Sweep, backend: str = "local", workers: int = 1, address: str | None = None) -> list[Path]:
+def batch_groups(specs: Sequence[RunSpec]) -> list[list[RunSpec]]:
+    """The runs that can share a batch: one group per spec without its seed (same algorithm entry, env, task, budget,
+    evaluation and overrides, so the same shapes), in grid order; algorithms without a batched update run alone."""
+    from sb3_demodice.algorithms import ALGORITHMS
+    from sb3_demodice.batched.updates import UPDATES
+
+    groups: dict[tuple[Any, ...], list[RunSpec]] = {}
+    for spec in specs:
+        cls = ALGORITHMS.get(spec.base_algo)
+        batchable = cls is not None and any(issubclass(cls, base) for base in UPDATES)
+        key = (*astuple_without_seed(spec),) if batchable else (spec.name,)
+        groups.setdefault(key, []).append(spec)
+    return list(groups.values())
+
+
+def astuple_without_seed(spec: RunSpec) -> tuple[Any, ...]:
+    return tuple(value for key, value in asdict(spec).items() if key != "seed")
+
+
+def run_group(specs: Sequence[RunSpec], log_folder: str | Path, last_k: int = LAST_K) -> list[dict[str, Any]]:
+    """Train runs of one :func:`batch_groups` group as one batched run; one result per run (``error`` set for a run
+    stopped by non-finite values, the others unaffected). A group of one is :func:`run_one`."""
+    if len(specs) == 1:
+        return [run_one(specs[0], log_folder, last_k)]
+    import torch as th
+
+    from sb3_demodice.zoo import experiment as zoo
+
+    th.set_num_threads(1)
+    start = time.perf_counter()
+    argvs = []
+    for spec in specs:
+        folder = Path(log_folder) / spec.task / spec.algo
+        folder.mkdir(parents=True, exist_ok=True)
+        argvs.append(spec.zoo_argv(folder))
+    with open(Path(log_folder) / f"{specs[0].name}.batch.log", "w") as out, contextlib.redirect_stdout(out):
+        outcomes = zoo.train_batched(argvs)
+    seconds = time.perf_counter() - start
+    results = []
+    for spec, outcome in zip(specs, outcomes, strict=True):
+        if isinstance(outcome, Exception):
+            results.append({"name": spec.name, "error": str(outcome)})
+            continue
+        result = run_result(outcome, last_k)
+        result.update(
+            name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), versions=_versions(),
+            seconds=seconds / len(specs), batched_with=[s.name for s in specs if s is not spec],
+        )  # fmt: skip
+        results.append(result)
+    return results
+
+
+def run_sweep(
+    sweep: Sweep, backend: str = "local", workers: int = 1, address: str | None = None, batched: bool = False
+) -> list[Path]:
     """Run the pending runs of ``sweep``; returns the JSON files written.
 
     :param backend: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (one task per run, one CPU each)
     :param workers: local pool size; for Ray without ``address``, the CPUs of the local instance it starts
     :param address: a Ray cluster address (``"auto"``, ``"ray://host:10001"``); None starts a local instance
+    :param batched: train the runs that can share a batch (:func:`batch_groups`: the seeds of one cell) as one
+        batched run per group, one worker (Ray task) per group; a run stopped by non-finite values is reported as
+        failed and writes no JSON, the others of its group go on
     """
+    if batched:
+        return _run_batched(sweep, backend, workers, address)
     require("zoo", "rl_zoo3")
     sweep.log_folder = sweep.log_folder.resolve()  # workers may run elsewhere than the driver's folder
     todo = sweep.pending()
@@ -250,6 +309,48 @@ def run_sweep(sweep: Sweep, backend: str = "local", workers: int = 1, address: s
         futures = {pool.submit(run_one, spec, sweep.log_folder, sweep.last_k): spec for spec in todo}
         for future in as_completed(futures):
             written.append(_report(sweep, future.result()))
+    return written
+
+
+def _run_batched(sweep: Sweep, backend: str, workers: int, address: str | None) -> list[Path]:
+    require("zoo", "rl_zoo3")
+    sweep.log_folder = sweep.log_folder.resolve()
+    todo = sweep.pending()
+    for name in sweep.skipped:
+        print(f"skip (finished): {name}")
+    groups = batch_groups(todo)
+    written: list[Path] = []
+
+    def report(results: list[dict[str, Any]]) -> None:
+        for result in results:
+            if "error" in result:
+                print(f"failed: {result['name']}: {result['error']}")
+            else:
+                written.append(_report(sweep, result))
+
+    if not groups:
+        return written
+    if backend == "ray":
+        ray = require("ray", "ray")
+        started = not ray.is_initialized()
+        if started:
+            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
+        try:
+            remote = ray.remote(num_cpus=1)(run_group)
+            pending = [remote.remote(group, str(sweep.log_folder), sweep.last_k) for group in groups]
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                report(ray.get(done[0]))
+        finally:
+            if started:
+                ray.shutdown()
+        return written
+    if backend != "local":
+        raise ValueError(f"Unknown backend '{backend}': use 'local' or 'ray'.")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(run_group, group, sweep.log_folder, sweep.last_k) for group in groups]
+        for future in as_completed(futures):
+            report(future.result())
     return written
 
 
