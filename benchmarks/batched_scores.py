@@ -43,24 +43,34 @@ def main() -> None:
     parser.add_argument("--net", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--part", choices=["both", "batched", "standalone"], default="both", help="one side only (to run them apart)"
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
     algo = ALGOS[args.algo]
     expert, imperfect = make_task(args.task, "Pendulum-v1", seed=0, embedded=True)
     kwargs = {"policy_kwargs": {"net_arch": list(args.net)}}
-    start = time.perf_counter()
-    runs = train_members(algo, "MlpPolicy", "Pendulum-v1", expert, imperfect, seeds=args.seeds, **kwargs).learn(args.steps)
-    batched_time = time.perf_counter() - start
-    batched = [evaluate(m, s, args.episodes) for m, s in zip(runs.models, args.seeds, strict=True)]
-    print(f"batched: {batched_time:.0f} s, scores {np.round(batched, 1).tolist()}", flush=True)
-    start = time.perf_counter()
-    standalone = []
-    for seed in args.seeds:
-        model = algo("MlpPolicy", "Pendulum-v1", expert, imperfect, seed=seed, **kwargs).learn(args.steps)
-        standalone.append(evaluate(model, seed, args.episodes))
-    standalone_time = time.perf_counter() - start
-    print(f"standalone: {standalone_time:.0f} s, scores {np.round(standalone, 1).tolist()}", flush=True)
-    test = stats.ttest_ind(batched, standalone, equal_var=False)
+    batched: list[float] = []
+    standalone: list[float] = []
+    errors: dict[str, str] = {}
+    batched_time = standalone_time = 0.0
+    if args.part in ("both", "batched"):
+        start = time.perf_counter()
+        runs = train_members(algo, "MlpPolicy", "Pendulum-v1", expert, imperfect, seeds=args.seeds, **kwargs)
+        runs.learn(args.steps)
+        batched_time = time.perf_counter() - start
+        batched = [evaluate(m, s, args.episodes) for m, s in zip(runs.models, args.seeds, strict=True)]
+        errors = {str(i): str(e) for i, e in runs.errors.items()}
+        print(f"batched: {batched_time:.0f} s, scores {np.round(batched, 1).tolist()}", flush=True)
+    if args.part in ("both", "standalone"):
+        start = time.perf_counter()
+        for seed in args.seeds:
+            model = algo("MlpPolicy", "Pendulum-v1", expert, imperfect, seed=seed, **kwargs).learn(args.steps)
+            standalone.append(evaluate(model, seed, args.episodes))
+        standalone_time = time.perf_counter() - start
+        print(f"standalone: {standalone_time:.0f} s, scores {np.round(standalone, 1).tolist()}", flush=True)
+    test = stats.ttest_ind(batched, standalone, equal_var=False) if batched and standalone else None
     result = {
         "algo": args.algo,
         "env": "Pendulum-v1",
@@ -71,13 +81,13 @@ def main() -> None:
         "eval_episodes": args.episodes,
         "batched_scores": batched,
         "standalone_scores": standalone,
-        "batched_mean": float(np.mean(batched)),
-        "standalone_mean": float(np.mean(standalone)),
-        "welch_t": float(test.statistic),
-        "welch_p": float(test.pvalue),
+        "batched_mean": float(np.mean(batched)) if batched else None,
+        "standalone_mean": float(np.mean(standalone)) if standalone else None,
+        "welch_t": float(test.statistic) if test else None,
+        "welch_p": float(test.pvalue) if test else None,
         "batched_seconds": batched_time,
         "standalone_seconds": standalone_time,
-        "errors": {str(i): str(e) for i, e in runs.errors.items()},
+        "errors": errors,
     }
     print(json.dumps(result, indent=1))
     args.out.parent.mkdir(parents=True, exist_ok=True)

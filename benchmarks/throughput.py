@@ -321,6 +321,9 @@ def batched_main(seconds: float) -> None:
         "standalone": PAPER_UPDATES * PAPER_SEEDS / wide["1"]["member_updates_per_s"] / 3600,
         "batched_best_K": PAPER_UPDATES * PAPER_SEEDS / best["member_updates_per_s"] / 3600,
         "batched_K5": PAPER_UPDATES * PAPER_SEEDS / wide["5"]["member_updates_per_s"] / 3600,
+        # on one core of this machine with nothing else running: the CPU-time rates
+        "standalone_cpu_time": PAPER_UPDATES * PAPER_SEEDS / wide["1"]["member_updates_per_cpu_s"] / 3600,
+        "batched_K5_cpu_time": PAPER_UPDATES * PAPER_SEEDS / wide["5"]["member_updates_per_cpu_s"] / 3600,
     }
     print(json.dumps(report["paper_budget_hours"]))
     BATCHED_RESULTS.parent.mkdir(parents=True, exist_ok=True)
