@@ -28,6 +28,7 @@ SMALL: dict[str, Any] = {
 CASES: list[tuple[type, dict[str, Any], dict[str, list[Any]]]] = [
     (DemoDICE, {"learning_rate": 1e-3}, {"alpha": [0.0, 0.05, 0.5], "critic_learning_rate": [3e-4, 1e-3, 3e-3]}),
     (DemoDICE, {"pretrain_discriminator_steps": 3, "absorbing": False}, {"discriminator_gradient_penalty": [1.0, 10.0, 5.0]}),
+    (DemoDICE, {"discriminator_action_input": "scaled"}, {"alpha": [0.0, 0.05, 0.5]}),
     (BC, {}, {"beta": [0.1, 0.5, 0.9], "learning_rate": [1e-4, 3e-4, 1e-3]}),
     (ISWBC, {}, {"weight_threshold": [0.0, 0.5, 1.0]}),
     (ValueDICE, {}, {"learning_rate": [1e-5, 1e-4, 1e-3], "replay_regularization": [0.0, 0.1, 1.0]}),

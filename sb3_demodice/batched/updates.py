@@ -110,6 +110,12 @@ class BatchedUpdate:
         gaussian = -0.5 * z.square() - log_std - _HALF_LOG_2PI
         return gaussian.sum(dim=-1) - self._log_jacobian[id(buffer)][idx]
 
+    def discriminator_inputs(self, buffer: MemberBuffers, idx: th.Tensor) -> th.Tensor:
+        """c's input concat(s, a / action_scale) at rows ``idx`` (K, B) of ``buffer``, each member with its own
+        :attr:`~sb3_demodice.common.policies.Discriminator.action_scale`: (K, B, D + A)."""
+        scale = th.stack([m.policy.discriminator.action_scale for m in self.models]).unsqueeze(1)  # type: ignore[union-attr]
+        return th.cat([buffer.observations[idx], buffer.actions[idx] / scale], dim=-1)
+
     def discriminator_terms(self, draws: Draws, coef: th.Tensor | None) -> tuple[th.Tensor, ...]:
         """Eq. 13 plus the WGAN-GP penalty on r (:func:`~sb3_demodice.common.losses.discriminator_objective`).
 
@@ -117,8 +123,7 @@ class BatchedUpdate:
         """
         disc = self.models[0].policy.discriminator.net
         e, u = draws["expert_idx"], draws["union_idx"]
-        expert_in = th.cat([self.expert.observations[e], self.expert.actions[e]], dim=-1)
-        union_in = th.cat([self.union.observations[u], self.union.actions[u]], dim=-1)
+        expert_in, union_in = self.discriminator_inputs(self.expert, e), self.discriminator_inputs(self.union, u)
         b = self.batch_size
         logits = self.net(disc, th.cat([expert_in, union_in], dim=1)).squeeze(-1)
         expert_logits, union_logits = logits[:, :b], logits[:, b:]
@@ -290,7 +295,7 @@ class BatchedDemoDICE(BatchedUpdate):
             u = draws["union_idx"]
             with th.no_grad():
                 disc = self.models[0].policy.discriminator.net
-                union_logits = self.net(disc, th.cat([self.union.observations[u], self.union.actions[u]], dim=-1)).squeeze(-1)
+                union_logits = self.net(disc, self.discriminator_inputs(self.union, u)).squeeze(-1)
             losses, names = [], ()
         nu_loss, adv = self._nu_loss(draws, union_logits, records)
         losses += [nu_loss, self._actor_loss(draws, adv, records)]
