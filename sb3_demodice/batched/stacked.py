@@ -127,11 +127,11 @@ class StackedAdam:
         self.step_count = steps.pop()
         self.exp_avg, self.exp_avg_sq = [], []
         for j, leaf in enumerate(leaves):
-            states = [opt.state.get(ps[j]) for opt, ps in zip(member_optimizers, member_params, strict=True)]
             if self.step_count == 0:
                 self.exp_avg.append(th.zeros_like(leaf, memory_format=th.contiguous_format))
                 self.exp_avg_sq.append(th.zeros_like(leaf, memory_format=th.contiguous_format))
             else:
+                states = [opt.state[ps[j]] for opt, ps in zip(member_optimizers, member_params, strict=True)]
                 self.exp_avg.append(th.stack([s["exp_avg"] for s in states]).to(leaf.device))
                 self.exp_avg_sq.append(th.stack([s["exp_avg_sq"] for s in states]).to(leaf.device))
         self._state_steps = [th.tensor(self.step_count, device=leaves[0].device if self.fused else "cpu") for _ in leaves]
@@ -153,8 +153,10 @@ class StackedAdam:
         bias1, bias2 = 1 - self.beta1**self.step_count, 1 - self.beta2**self.step_count
         with th.no_grad():
             for leaf, m, v, state_step in zip(self.leaves, self.exp_avg, self.exp_avg_sq, self._state_steps, strict=True):
-                state_step += 1
                 grad = leaf.grad
+                if grad is None:  # as torch's Adam: a parameter without a gradient is not stepped
+                    continue
+                state_step += 1
                 rate = lr.view(-1, *([1] * (leaf.dim() - 1)))
                 if self.weight_decay:
                     if self.decoupled:
@@ -168,10 +170,15 @@ class StackedAdam:
 
     def _torch_step(self, lr: float) -> None:
         kwargs: dict[str, Any] = {"fused": True} if self.fused else {"foreach": False}
-        grads = [leaf.grad for leaf in self.leaves]
+        # as torch's Adam: parameters without a gradient are not stepped
+        stepped = [i for i, leaf in enumerate(self.leaves) if leaf.grad is not None]
+        grads = [g for g in (self.leaves[i].grad for i in stepped) if g is not None]
+        params, m, v, steps = (
+            [items[i] for i in stepped] for items in (self.leaves, self.exp_avg, self.exp_avg_sq, self._state_steps)
+        )
         with th.no_grad():
             adam(
-                self.leaves, grads, self.exp_avg, self.exp_avg_sq, [], self._state_steps, amsgrad=False,
+                params, grads, m, v, [], steps, amsgrad=False,
                 beta1=self.beta1, beta2=self.beta2, lr=lr, weight_decay=self.weight_decay, eps=self.eps, maximize=False,
                 decoupled_weight_decay=self.decoupled, **kwargs,
             )  # fmt: skip

@@ -93,14 +93,21 @@ class BatchedUpdate:
     def net(self, module: th.nn.Module, x: th.Tensor) -> th.Tensor:
         return stacked_forward(module, self.params, x)
 
+    def member_net(self, name: str) -> th.nn.Module:
+        """``policy.<name>.net`` of the lead member (``"nu"``, ``"discriminator"``): the module the stack runs."""
+        net = self.models[0].policy.get_submodule(name).get_submodule("net")
+        return net
+
     def actor_dist_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """The squashed actor's mean and log-std for all members: obs (K, N, D) -> two (K, N, A)."""
         latent = self.net(self.actor.latent, obs)
         mean = self.net(self.actor.mu, latent).clamp(MEAN_MIN, MEAN_MAX)
-        if isinstance(self.actor.log_std, th.nn.Linear):
-            log_std = self.net(self.actor.log_std, latent)
+        head = self.actor.log_std
+        if isinstance(head, th.nn.Linear):
+            log_std = self.net(head, latent)
         else:
-            log_std = self.params.leaf(self.actor.log_std).unsqueeze(1).expand_as(mean)
+            assert isinstance(head, th.Tensor)  # the state-independent log-std vector
+            log_std = self.params.leaf(head).unsqueeze(1).expand_as(mean)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def actor_log_prob(self, buffer: MemberBuffers, idx: th.Tensor) -> th.Tensor:
@@ -113,7 +120,8 @@ class BatchedUpdate:
     def discriminator_inputs(self, buffer: MemberBuffers, idx: th.Tensor) -> th.Tensor:
         """c's input concat(s, a / action_scale) at rows ``idx`` (K, B) of ``buffer``, each member with its own
         :attr:`~sb3_demodice.common.policies.Discriminator.action_scale`: (K, B, D + A)."""
-        scale = th.stack([m.policy.discriminator.action_scale for m in self.models]).unsqueeze(1)  # type: ignore[union-attr]
+        scale = th.stack([m.policy.get_submodule("discriminator").get_buffer("action_scale") for m in self.models])
+        scale = scale.unsqueeze(1)
         return th.cat([buffer.observations[idx], buffer.actions[idx] / scale], dim=-1)
 
     def discriminator_terms(self, draws: Draws, coef: th.Tensor | None) -> tuple[th.Tensor, ...]:
@@ -121,7 +129,7 @@ class BatchedUpdate:
 
         Returns (loss, cross entropy, penalty, accuracy) as (K,) each and the union logits (K, B).
         """
-        disc = self.models[0].policy.discriminator.net
+        disc = self.member_net("discriminator")
         e, u = draws["expert_idx"], draws["union_idx"]
         expert_in, union_in = self.discriminator_inputs(self.expert, e), self.discriminator_inputs(self.union, u)
         b = self.batch_size
@@ -290,11 +298,12 @@ class BatchedDemoDICE(BatchedUpdate):
             records["train/discriminator_accuracy"] = accuracy
             if n_updates < self.pretrain:
                 return disc_loss.sum(), ("discriminator",), records
-            union_logits, losses, names = union_logits.detach(), [disc_loss], ("discriminator",)
+            names: tuple[str, ...] = ("discriminator",)
+            union_logits, losses = union_logits.detach(), [disc_loss]
         else:
             u = draws["union_idx"]
             with th.no_grad():
-                disc = self.models[0].policy.discriminator.net
+                disc = self.member_net("discriminator")
                 union_logits = self.net(disc, self.discriminator_inputs(self.union, u)).squeeze(-1)
             losses, names = [], ()
         nu_loss, adv = self._nu_loss(draws, union_logits, records)
@@ -303,7 +312,7 @@ class BatchedDemoDICE(BatchedUpdate):
 
     def _nu_loss(self, draws: Draws, union_logits: th.Tensor, records: Records) -> tuple[th.Tensor, th.Tensor]:
         e, u, b = draws["expert_idx"], draws["union_idx"], self.batch_size
-        nu = self.models[0].policy.nu.net
+        nu = self.member_net("nu")
         union_obs, union_next = self.union.observations[u], self.union.next_observations[u]
         reward = discriminator_reward(union_logits)  # Eq. 14, detached
         into_absorbing = None
@@ -493,7 +502,7 @@ class BatchedValueDICE(BatchedUpdate):
 
     def draw(self, model: ValueDICE) -> Draws:  # type: ignore[override]
         draws = {"expert_idx": self._indices(model, self.expert), "union_idx": self._indices(model, self.union)}
-        draws["noise"] = th.randn(3 * self.batch_size, model.action_space.shape[0], device=self.device, generator=model.rng)
+        draws["noise"] = th.randn(3 * self.batch_size, model.policy.action_dim, device=self.device, generator=model.rng)
         draws["eps"] = self._eps(model, 1, 1)
         return draws
 
@@ -510,7 +519,7 @@ class BatchedValueDICE(BatchedUpdate):
         expert_pairs = th.stack([th.cat([e_obs, ex.actions[e]], -1), th.cat([e_next, expert_next], -1)], dim=2)
         replay_pairs = th.stack([th.cat([u_obs, un.actions[u]], -1), th.cat([u_next, replay_next], -1)], dim=2)
         inputs = [th.cat([e_obs, initial_actions], -1), expert_pairs.flatten(1, 2), replay_pairs.flatten(1, 2)]
-        nu = self.models[0].policy.nu.net
+        nu = self.member_net("nu")
         values = self.net(nu, th.cat(inputs, dim=1)).squeeze(-1)
         k = len(self.models)
         initial_nu, expert_values, replay_values = (
