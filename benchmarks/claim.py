@@ -10,7 +10,7 @@ Budgets: 300k gradient steps on M3, 100k on M1, 1e6 for DemoDICE and BC(beta=0) 
 evaluation (10 episodes) every 10k steps, so every run is also a budget study.
 
 The runs are a :mod:`sb3_demodice.zoo.sweep` sweep (one JSON per run under benchmarks/results/claim/, finished runs
-skipped: it resumes where it stopped).
+skipped: it resumes where it stopped); the seeds of a cell train as one batched run (``--standalone``: one by one).
 
     python benchmarks/claim.py --plan                         # member-updates and hours, per algorithm
     python benchmarks/claim.py --envs Pendulum-v1 --tasks M3  # a part of the grid (resumable)
@@ -40,8 +40,9 @@ BUDGET = {"M1": 100_000, "M3": 300_000}
 LONG_BUDGET = 1_000_000
 LONG_CELL = ("HalfCheetah-v5", "M3", ("demodice", "bc@beta=0"))
 EVAL_FREQ = 10_000
-#: The budgets of the claim table: a run's score at budget b is the mean of its last LAST_K evaluations up to b.
-CHECKPOINTS = (50_000, 100_000, 300_000, 1_000_000)
+#: The budgets of the claim table: a run's score at budget b is the mean of its last LAST_K evaluations up to b
+#: (20k and 30k: the earlier grid's budgets).
+CHECKPOINTS = (20_000, 30_000, 50_000, 100_000, 300_000, 1_000_000)
 WIDE_CELLS = (("HalfCheetah-v5", "M3"), ("InvertedDoublePendulum-v5", "M3"))
 WIDE = "policy_kwargs=dict(net_arch=[256, 256])"
 
@@ -95,17 +96,23 @@ def build_grid(envs: Iterable[str], tasks: Iterable[str], seeds: list[int], wide
     ]
 
 
-#: Member-updates/s at [64, 64], batch 256, one thread, training only, on this project's 2-core CPU when quiet.
-#: ``benchmarks/results/throughput.json`` replaces them where it measured the batched path.
+#: Updates/s of one standalone run at [64, 64], batch 256, one thread, training only, on this project's 2-core CPU
+#: when quiet; the batched path's measured speed-up (``benchmarks/results/throughput_batched.json``) multiplies them.
 UPDATES_PER_SECOND = {"demodice": 94.0, "iswbc": 171.0, "valuedice": 126.0, "bcnd": 280.0, "bc": 489.0}
+BATCHED_K = 8
 
 
-def measured_rates(path: Path = ROOT / "results" / "throughput.json") -> dict[str, float]:
-    """Aggregate member-updates/s of the batched path at [64, 64] per algorithm, where throughput.json has them."""
+def batched_speedups(path: Path = ROOT / "results" / "throughput_batched.json") -> dict[str, float]:
+    """Aggregate member-updates per CPU-second at K = BATCHED_K over one standalone run, per algorithm measured at
+    [64, 64] (CPU time: the ratio does not depend on what else shares the CPU)."""
     if not path.is_file():
         return {}
-    batched = json.loads(path.read_text()).get("batched_net64", {})
-    return {algo.lower(): float(rate) for algo, rate in batched.items() if isinstance(rate, (int, float))}
+    rows = json.loads(path.read_text()).get("batched", [])
+    return {
+        row["algo"].lower(): float(row["K"][str(BATCHED_K)]["ratio_cpu"])
+        for row in rows
+        if row.get("net_arch") == [64, 64] and str(BATCHED_K) in row.get("K", {})
+    }
 
 
 def plan(grid: list[RunSpec], rates: dict[str, float], workers: int) -> str:
@@ -217,6 +224,7 @@ def main() -> None:
     parser.add_argument("--results-dir", type=Path, default=RESULTS)
     parser.add_argument("-f", "--log-folder", type=Path, default=Path("logs/claim"), help="rl-zoo log folders")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--standalone", action="store_true", help="one run per seed instead of one batched run per cell")
     parser.add_argument("--plan", action="store_true", help="print the compute plan; run nothing")
     parser.add_argument("--table", action="store_true", help="only rebuild claim.md and budget.png from the JSON")
     args = parser.parse_args()
@@ -227,10 +235,14 @@ def main() -> None:
     if args.algos:
         grid = [spec for spec in grid if spec.algo in args.algos.split(",")]
     if args.plan:
-        print(plan(grid, {**UPDATES_PER_SECOND, **measured_rates()}, args.workers))
+        speedups = batched_speedups()
+        rates = {
+            algo: rate * (1.0 if args.standalone else speedups.get(algo, 1.0)) for algo, rate in UPDATES_PER_SECOND.items()
+        }
+        print(plan(grid, rates, args.workers))
         return
     sweep = Sweep(grid, args.results_dir, args.log_folder)
-    written = run_sweep(sweep, workers=args.workers)
+    written = run_sweep(sweep, workers=args.workers, batched=not args.standalone)
     print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
     write_outputs(args.results_dir)
 

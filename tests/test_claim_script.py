@@ -68,6 +68,7 @@ def test_claim_table_verdicts(claim: ModuleType) -> None:
     pendulum = rows["Pendulum-v1", "100k"]
     assert "| holds |" in pendulum and "40.0 ± 0.0 (n=3) beta=0" in pendulum
     assert "| BC does not fail |" in rows["Reacher-v5", "100k"]
+    assert ("Hopper-v5", "20k") in rows and ("Hopper-v5", "30k") in rows  # the earlier grid's budgets
     hopper = rows["Hopper-v5", "50k"]
     assert "| fails |" in hopper and "penalty=0 95.0" in hopper
     assert ("Pendulum-v1", "300k") not in rows  # no run reached it
