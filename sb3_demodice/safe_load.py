@@ -1,4 +1,4 @@
-"""Loading an SB3 model zip without running code from it.
+"""SB3 model zips: loading one without running code from it, and writing one whole.
 
 A model zip is code: SB3's ``load`` unpickles (cloudpickle) every value of the zip's ``data`` JSON marked
 ``:serialized:`` (spaces, the policy class, schedules, ``policy_kwargs`` holding classes, and any extra key), so a
@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import sys
+import uuid
 import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -203,3 +206,25 @@ def safe_load(
             archive.writestr(name, content)
     buffer.seek(0)
     return cls.load(buffer, env=env, device=device, custom_objects=rebuilt, **kwargs)
+
+
+def save_whole(save: Callable[[Path], None], path: str | Path | io.BufferedIOBase) -> None:
+    """Write a model zip whole: ``save`` writes a temporary file beside ``path``, which then replaces ``path`` in one
+    ``os.replace``, so a kill mid-save leaves the previous file intact. ``path`` without a suffix gets ``.zip``, as
+    SB3's ``save`` does; a file object is written directly.
+
+    :param save: writes a model zip to the path it is given (``lambda p: model.save(p)``)
+    """
+    if isinstance(path, io.IOBase):
+        save(path)  # type: ignore[arg-type]
+        return
+    final = Path(path)
+    if final.suffix == "":
+        final = final.with_name(f"{final.name}.zip")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.{uuid.uuid4().hex[:8]}.tmp.zip")
+    try:
+        save(tmp)
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)

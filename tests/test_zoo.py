@@ -120,6 +120,19 @@ def test_train_uses_the_shipped_config_not_one_in_the_working_directory(
     assert f"Loading hyperparameters from: {SHIPPED_CONFIGS / 'bc.yml'}" in capsys.readouterr().out
 
 
+def test_training_on_with_i_continues_the_step_count(trained: Path, tmp_path: Path) -> None:
+    from sb3_demodice import BC
+
+    model = trained / "bc" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    conf = str(trained.parent / "bc.yml")
+    argv = ["train", "--algo", "bc", "--env", "Pendulum-v1", "-f", str(tmp_path), "-i", str(model), "-conf", conf]
+    assert main([*argv, *FAST]) == 0
+    run = tmp_path / "bc" / "Pendulum-v1_1"
+    with np.load(run / "evaluations.npz") as data:
+        assert data["timesteps"].tolist() == [300, 400]
+    assert BC.load(run / "Pendulum-v1.zip").num_timesteps == 400
+
+
 def test_task_on_the_command_line_replaces_the_config_data(tmp_path: Path, pendulum_datasets: dict[str, str]) -> None:
     conf = write_config(tmp_path / "bc.yml", beta=1.0, expert_data="nowhere/expert-v0", imperfect_data="nowhere/random-v0")
     argv = ["train", "--algo", "bc", "--env", "Pendulum-v1", "-conf", conf, "-f", str(tmp_path), "--task", "M1"]

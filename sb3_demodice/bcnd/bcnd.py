@@ -54,8 +54,8 @@ class BCND(OfflineAlgorithm):
     :class:`~sb3_demodice.bcnd.policies.GaussianEnsemble`). At the end of each iteration ``train/bcnd_iteration`` and
     ``train/eta`` are logged; to report the best of the M iterates as the paper does, pass
     ``EvalCallback(eval_env, eval_freq=model.iteration_timesteps)``, which evaluates the ensemble right after each
-    iteration, and take the best of its evaluations. A model resumed with ``reset_num_timesteps=False`` recomputes R
-    from its current ensemble and draws new shards.
+    iteration, and take the best of its evaluations. A model continued with ``reset_num_timesteps=False``, in memory or
+    after ``save``/``load``, keeps its shards and the current iteration's R (both saved), so it trains as a straight run.
 
     :param policy: ``"MlpPolicy"`` or a :class:`BCNDPolicy` subclass
     :param env: the env (id or instance)
@@ -98,11 +98,23 @@ class BCND(OfflineAlgorithm):
         self.n_iterations = n_iterations
         self.policy_steps = policy_steps
         self.eta = 1.0
+        self._shard_seed: int | None = None
         if _init_setup_model:
             self._setup_model()
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self._shard_seed is None:  # a loaded model keeps its own: the K shards stay the same for the whole run
+            self._shard_seed = int(th.randint(0, 2**62, (), device=self.device, generator=self.rng))
+        self._weights = th.ones(0, device=self.device)
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_weights", "_shards"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # R of the current iteration, so a run resumed mid-iteration weights as the straight run does
+        state_dicts, variables = super()._get_torch_save_params()
+        return state_dicts, [*variables, "_weights"]
 
     @property
     def steps_per_policy(self) -> int:
@@ -122,11 +134,12 @@ class BCND(OfflineAlgorithm):
         super()._prepare_buffers()
         if len(self.union_buffer) < self.n_policies:
             raise ValueError(f"BCND needs at least n_policies={self.n_policies} transitions, got {len(self.union_buffer)}.")
-        self._shards = th.randperm(len(self.union_buffer), device=self.device, generator=self.rng).chunk(self.n_policies)
+        shuffle = th.Generator(device=self.device).manual_seed(self._shard_seed)
+        self._shards = th.randperm(len(self.union_buffer), device=self.device, generator=shuffle).chunk(self.n_policies)
         if self.num_timesteps < self.iteration_timesteps:
             self._weights = th.ones(len(self.union_buffer), device=self.device)
             self.eta = 1.0
-        else:
+        elif len(self._weights) != len(self.union_buffer):  # not continued in memory or from a save
             self._update_weights()
 
     @th.no_grad()

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import copy
+import io
 import sys
 import time
 from collections import defaultdict
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -20,6 +22,7 @@ from sb3_demodice.common.buffers import TransitionBuffer
 from sb3_demodice.common.policies import ACTION_EPS, OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
 from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions, add_absorbing_states
+from sb3_demodice.safe_load import save_whole
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -182,6 +185,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.rng.seed()
         else:
             self.rng.manual_seed(self.seed)
+        self._rng_state = self.rng.get_state()
         self._check_spaces()
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, absorbing=self.absorbing, **self.policy_kwargs
@@ -209,7 +213,24 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.logger.record(f"train/{name}_learning_rate", lr)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", *(f"{name}_optimizer" for name in self._optimizer_names)], []
+        # the training stream's state, so a loaded model continues it exactly (``load`` puts it back into ``rng``)
+        return ["policy", *(f"{name}_optimizer" for name in self._optimizer_names)], ["_rng_state"]
+
+    def save(
+        self, path: str | Path | io.BufferedIOBase, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None
+    ) -> None:
+        """SB3's ``save``, written whole (temporary file, then ``os.replace``) and never with non-finite parameters.
+
+        The file also holds the state of :attr:`rng`, so ``learn`` after ``load`` continues the run exactly.
+
+        :raises NonFiniteError: a parameter is NaN or inf (during ``learn``, the parameters are restored first)
+        """
+        if not self._parameters_finite():
+            if getattr(self, "_last_good_state", None) is not None:
+                self._raise_non_finite(f"a policy parameter at a save at step {self.num_timesteps}")
+            raise NonFiniteError(f"{type(self).__name__}: a policy parameter is NaN or inf; not saved to {path}.")
+        self._rng_state = self.rng.get_state()
+        save_whole(lambda target: BaseAlgorithm.save(self, target, exclude, include), path)
 
     def _excluded_save_params(self) -> list[str]:
         # Datasets are never pickled into a model: pass them again to load() to continue training.
@@ -220,6 +241,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             "expert_buffer",
             "union_buffer",
             "rng",
+            "_rng_state",
             "_log_values",
             "_last_good_state",
         ]
@@ -240,10 +262,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Load a saved model; ``env`` (instance or id) is needed only to continue training, as are the datasets."""
         if isinstance(env, str):
             env = maybe_make_env(env, verbose=0)
-        return super().load(  # type: ignore[return-value]
+        model = super().load(
             path, env, device, custom_objects, print_system_info, force_reset,
             expert_data=expert_data, imperfect_data=imperfect_data, **kwargs,
         )  # fmt: skip
+        model.rng.set_state(model._rng_state.cpu())
+        return model  # type: ignore[return-value]
 
     # ------------------------------------------------------------------ training
 
@@ -257,11 +281,17 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _snapshot(self) -> dict[str, Any]:
         names, _ = self._get_torch_save_params()
-        return {name: copy.deepcopy(getattr(self, name).state_dict()) for name in names}
+        return {**{name: copy.deepcopy(getattr(self, name).state_dict()) for name in names}, "rng": self.rng.get_state()}
 
     def _restore(self, state: dict[str, Any]) -> None:
         for name, value in state.items():
-            getattr(self, name).load_state_dict(value)
+            if name == "rng":
+                self.rng.set_state(value)
+            else:
+                getattr(self, name).load_state_dict(value)
+
+    def _parameters_finite(self) -> bool:
+        return bool(th.stack([p.isfinite().all() for p in self.policy.parameters()]).all())
 
     def _dump_logs(self) -> None:  # type: ignore[override]
         """Average recorded values (one device transfer), stop on non-finite values, write the logger."""
@@ -269,7 +299,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         if keys:
             stacked = [th.stack(self._log_values[k]).float() for k in keys]
             means = th.stack([s.mean() for s in stacked]).cpu().tolist()
-            params_finite = bool(th.stack([p.isfinite().all() for p in self.policy.parameters()]).all())
+            params_finite = self._parameters_finite()
             for key, values, mean in zip(keys, stacked, means, strict=True):
                 if not np.isfinite(mean):
                     first_bad = int(th.nonzero(~values.isfinite())[0, 0]) if not values.isfinite().all() else 0
@@ -287,11 +317,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.logger.dump(step=self.num_timesteps)
 
     def _raise_non_finite(self, what: str) -> None:
+        """Restore the last finite state, its step count included, and raise :class:`NonFiniteError`."""
         self._restore(self._last_good_state)
+        self._n_updates -= self.num_timesteps - self._last_good_step
+        self.num_timesteps = self._last_good_step
         raise NonFiniteError(
-            f"{type(self).__name__}: non-finite value in {what}. Parameters and optimizers were restored to their last "
-            f"finite state (step {self._last_good_step}); saved checkpoints are untouched. Lower the learning rates or "
-            "raise the gradient penalties."
+            f"{type(self).__name__}: non-finite value in {what}. Parameters, optimizers and num_timesteps were restored "
+            f"to their last finite state (step {self._last_good_step}); no save ever holds non-finite parameters. Lower "
+            "the learning rates or raise the gradient penalties."
         )
 
     def learn(

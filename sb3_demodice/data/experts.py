@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -13,6 +16,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_demodice.data.transitions import DataError
+from sb3_demodice.safe_load import save_whole
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer
@@ -155,15 +159,57 @@ class CheckpointCallback(BaseCallback):
         return True
 
 
+#: Points at the current checkpoint folder: ``{"num_timesteps": n, "folder": "checkpoint-<n>-<id>"}``.
+CHECKPOINT = "checkpoint.json"
+
+#: File names inside a checkpoint folder (the model, the replay buffer of off-policy algorithms, the recording).
+CHECKPOINT_FILES = ("model.zip", "replay_buffer.pkl", "recording.npz")
+
+
 def save_checkpoint(model: BaseAlgorithm, work_dir: Path, recorder: TransitionRecorder) -> None:
-    """Write model, replay buffer and recording, then the step count last: a checkpoint is complete once listed."""
+    """Write model, replay buffer and recording into a new folder, then switch ``checkpoint.json`` to it with one
+    ``os.replace``: a kill at any moment leaves the previous checkpoint or this one, whole, never a mix of both."""
     (work_dir / "snapshots").mkdir(parents=True, exist_ok=True)
-    model.save(work_dir / "snapshots" / f"step_{model.num_timesteps}.zip")
-    model.save(work_dir / "checkpoint.zip")
+    save_whole(model.save, work_dir / "snapshots" / f"step_{model.num_timesteps}.zip")
+    folder = work_dir / f"checkpoint-{model.num_timesteps}-{uuid.uuid4().hex[:8]}"
+    folder.mkdir()
+    model.save(folder / CHECKPOINT_FILES[0])
     if hasattr(model, "replay_buffer"):
-        model.save_replay_buffer(work_dir / "checkpoint_replay_buffer.pkl")
-    recorder.save(work_dir / "checkpoint_recording.npz")
-    (work_dir / "checkpoint.json").write_text(json.dumps({"num_timesteps": model.num_timesteps}))
+        model.save_replay_buffer(folder / CHECKPOINT_FILES[1])
+    recorder.save(folder / CHECKPOINT_FILES[2])
+    tmp = work_dir / f".{CHECKPOINT}.tmp"
+    tmp.write_text(json.dumps({"num_timesteps": model.num_timesteps, "folder": folder.name}))
+    os.replace(tmp, work_dir / CHECKPOINT)
+    _remove_checkpoints(work_dir, keep=folder.name)
+
+
+def _remove_checkpoints(work_dir: Path, keep: str | None = None) -> None:
+    """Delete checkpoint folders but ``keep`` (older ones, and any a kill left half-written)."""
+    for folder in work_dir.glob("checkpoint-*"):
+        if folder.name != keep:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def load_checkpoint(work_dir: Path, algo: str, env_id: str) -> tuple[BaseAlgorithm, TransitionRecorder]:
+    """The model (with its replay buffer) and the recording of ``work_dir``'s checkpoint, checked to agree.
+
+    :raises DataError: when the recording holds another number of transitions than the model's ``num_timesteps``
+        (the replay dataset would silently miss or repeat transitions)
+    """
+    pointer = json.loads((work_dir / CHECKPOINT).read_text())
+    folder = work_dir / pointer["folder"]
+    model = load_model(folder / CHECKPOINT_FILES[0], algo, env_id)
+    if (folder / CHECKPOINT_FILES[1]).exists():
+        model.load_replay_buffer(folder / CHECKPOINT_FILES[1])
+    recording = TransitionRecorder.load(folder / CHECKPOINT_FILES[2])
+    recorded = sum(len(episode.actions) for episode in recording)
+    if recorded != model.num_timesteps:
+        raise DataError(
+            f"The checkpoint {folder} is inconsistent: its recording holds {recorded} transitions but its model trained "
+            f"{model.num_timesteps} steps, so the replay dataset would not hold every transition. Delete "
+            f"{work_dir / CHECKPOINT} and the checkpoint-* folders to train the expert again."
+        )
+    return model, TransitionRecorder(recording)
 
 
 @dataclass
@@ -252,12 +298,11 @@ def train_expert(
 
     th.set_num_threads(1)
     work_dir.mkdir(parents=True, exist_ok=True)
+    for leftover in [*work_dir.glob(".*.tmp*"), *work_dir.glob("snapshots/.*.tmp*")]:  # of a killed run's writes
+        leftover.unlink()
     start = time.perf_counter()
-    if (work_dir / "checkpoint.json").exists():  # an interrupted run, first or continued
-        model = load_model(work_dir / "checkpoint.zip", algo, env_id)
-        if (work_dir / "checkpoint_replay_buffer.pkl").exists():
-            model.load_replay_buffer(work_dir / "checkpoint_replay_buffer.pkl")
-        recorder = TransitionRecorder(TransitionRecorder.load(work_dir / "checkpoint_recording.npz"))
+    if (work_dir / CHECKPOINT).exists():  # an interrupted run, first or continued
+        model, recorder = load_checkpoint(work_dir, algo, env_id)
         print(f"Resuming {algo.upper()} on {env_id} from step {model.num_timesteps} ({work_dir})")
     elif (work_dir / "expert.zip").exists():
         recording = TransitionRecorder.load(work_dir / "recording.npz") if (work_dir / "recording.npz").exists() else None
@@ -285,7 +330,7 @@ def train_expert(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress_bar)
     save_checkpoint(model, work_dir, recorder)
     recorder.save(work_dir / "recording.npz")
-    model.save(work_dir / "expert.zip")  # last: its presence marks training as complete
-    for name in ("checkpoint.json", "checkpoint.zip", "checkpoint_replay_buffer.pkl", "checkpoint_recording.npz"):
-        (work_dir / name).unlink(missing_ok=True)
+    save_whole(model.save, work_dir / "expert.zip")  # last: its presence marks training as complete
+    (work_dir / CHECKPOINT).unlink(missing_ok=True)
+    _remove_checkpoints(work_dir)
     return TrainedExpert(model, recorder.recorded(), _snapshots(work_dir), time.perf_counter() - start)

@@ -237,6 +237,22 @@ class OfflineExperimentManager(ExperimentManager):
                 callback.callback = NormalizedScoreCallback(self.normalize_returns, verbose=self.verbose)
                 callback.callback.parent = callback
 
+    def learn(self, model: Any) -> None:
+        """rl_zoo3's ``learn``, except that a model given with ``-i`` continues its step count (and random stream)."""
+        if not self.continue_training:
+            return super().learn(model)
+        kwargs: dict[str, Any] = {"reset_num_timesteps": False, "callback": self.callbacks}
+        if self.log_interval > -1:
+            kwargs["log_interval"] = self.log_interval
+        try:
+            model.learn(self.n_timesteps, **kwargs)
+        except KeyboardInterrupt:  # rl_zoo3 saves the model of an interrupted run
+            pass
+        finally:
+            if self.callbacks:
+                self.callbacks[0].on_training_end()
+            model.env.close()
+
     def hyperparameters_optimization(self) -> None:
         if self.storage is not None and not self.storage.endswith(".log"):
             init_rdb_storage(self.storage)
