@@ -7,7 +7,8 @@ import io
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -19,9 +20,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
 from sb3_demodice.common.buffers import TransitionBuffer
-from sb3_demodice.common.policies import ACTION_EPS, OfflinePolicy
+from sb3_demodice.common.policies import OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions, add_absorbing_states
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions
 from sb3_demodice.safe_load import save_whole
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -37,8 +38,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     """Base class of the offline imitation algorithms: data handling, the learn loop, logging, save/load.
 
     A subclass writes ``_setup_model`` (calling this one, which makes the actor's optimizer, then
-    :meth:`_make_optimizer` for each of its other networks) and
-    ``train(gradient_steps, batch_size)``, recording losses with :meth:`_record`.
+    :meth:`_make_optimizer` for each of its other networks, named in :attr:`optimizer_names`) and
+    ``train(gradient_steps, batch_size)``, stepping with :meth:`_optimize` and recording losses with :meth:`_record`.
 
     :param policy: the policy class or its alias (``"MlpPolicy"``)
     :param env: the env the policy acts in (required for ``learn``; its spaces are checked against the data)
@@ -58,6 +59,11 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: OfflinePolicy
+    #: The networks this algorithm optimises: each ``name`` has a ``<name>_optimizer`` and a ``<name>_lr_schedule``
+    #: attribute, saved with the model as ``<name>_optimizer.pth``.
+    optimizer_names: ClassVar[tuple[str, ...]] = ("actor",)
+    actor_optimizer: th.optim.Optimizer
+    actor_lr_schedule: Schedule
     #: The one random stream of training: every draw of a gradient step (batch indices, interpolation coefficients,
     #: shuffles, sampled actions, BCND's shards) comes from this generator on the model's device, seeded with ``seed``
     #: (a fresh nondeterministic seed when ``seed`` is None) when the model is built. Its ``get_state()`` /
@@ -96,7 +102,6 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.absorbing = self.absorbing_default if absorbing is None else bool(absorbing)
         self.expert_data = expert_data
         self.imperfect_data = imperfect_data
-        self._optimizer_names: list[str] = []
         if _init_setup_model:
             if env is None:
                 raise ValueError(
@@ -107,7 +112,8 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ data
 
-    def _check_spaces(self) -> None:
+    def _check_spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        """The env's observation and action spaces, checked to be Box spaces."""
         if not isinstance(self.action_space, spaces.Box):
             raise DataError(
                 f"{type(self).__name__} supports only continuous (Box) action spaces, but the env has {self.action_space}: "
@@ -115,18 +121,23 @@ class OfflineAlgorithm(BaseAlgorithm):
             )
         if not isinstance(self.observation_space, spaces.Box):
             raise DataError(f"Only flat Box observation spaces are supported, got {self.observation_space}: flatten it first.")
+        return self.observation_space, self.action_space
 
     def _load_data(self) -> None:
         """Turn ``expert_data`` / ``imperfect_data`` into :class:`Transitions` and check them against the spaces."""
-        self._check_spaces()
+        observation_space, action_space = self._check_spaces()
+        if self.expert_data is None or self.imperfect_data is None:
+            raise ValueError(f"{type(self).__name__} needs expert_data and imperfect_data (Minari ids, arrays, ...).")
         expert = load_transitions(self.expert_data, source=SOURCE_EXPERT)
-        expert.source[expert.source == SOURCE_UNKNOWN] = SOURCE_EXPERT
+        unlabelled = expert.source == SOURCE_UNKNOWN
+        if unlabelled.any():  # a new container: a caller's own Transitions keep their labels
+            expert = replace(expert, source=np.where(unlabelled, SOURCE_EXPERT, expert.source))
         self.expert_data = expert
         self.imperfect_data = load_transitions(self.imperfect_data, source=SOURCE_UNKNOWN)
-        obs_dim = int(np.prod(self.observation_space.shape))
-        act_dim = int(np.prod(self.action_space.shape))
-        low, high = self.action_space.low.reshape(-1), self.action_space.high.reshape(-1)
-        for role, data in (("expert_data", self.expert_data), ("imperfect_data", self.imperfect_data)):
+        obs_dim = int(np.prod(observation_space.shape))
+        act_dim = int(np.prod(action_space.shape))
+        low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
+        for role, data in (("expert_data", expert), ("imperfect_data", self.imperfect_data)):
             if (data.obs_dim, data.action_dim) != (obs_dim, act_dim):
                 raise DataError(
                     f"{role} has observations of dim {data.obs_dim} and actions of dim {data.action_dim}, but the env has "
@@ -139,41 +150,31 @@ class OfflineAlgorithm(BaseAlgorithm):
                     "the data were recorded in another env or with other action units."
                 )
 
+    def _loaded_data(self) -> tuple[Transitions, Transitions]:
+        """(D^E, D^I) once loaded; a clear error before."""
+        if not isinstance(self.expert_data, Transitions) or not isinstance(self.imperfect_data, Transitions):
+            raise ValueError("No data loaded: pass expert_data= and imperfect_data= to the constructor or to load().")
+        return self.expert_data, self.imperfect_data
+
     @property
     def union_data(self) -> Transitions:
         """D^U = D^E united with D^I."""
-        assert isinstance(self.expert_data, Transitions) and isinstance(self.imperfect_data, Transitions)
-        return self.expert_data.concatenate(self.imperfect_data)
+        expert, imperfect = self._loaded_data()
+        return expert.concatenate(imperfect)
 
     def _normalizer_statistics(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         if self.normalize_observations is None:
             return None, None
-        data = {"imperfect": self.imperfect_data, "expert": self.expert_data}.get(self.normalize_observations)
+        expert, imperfect = self._loaded_data()
+        data = {"imperfect": imperfect, "expert": expert}.get(self.normalize_observations)
         obs = self.union_data.observations if data is None else data.observations
         return obs.mean(axis=0), obs.std(axis=0)
 
-    def _network_layout(self, data: Transitions) -> Transitions:
-        """Normalise observations with the policy's statistics, add absorbing states if used, scale actions."""
-        mean = self.policy.obs_mean.cpu().numpy()
-        std = self.policy.obs_std.cpu().numpy()
-        actions = np.clip(self.policy.scale_action(data.actions), -1 + ACTION_EPS, 1 - ACTION_EPS)
-        layout = Transitions(
-            observations=(data.observations - mean) / std,
-            actions=actions,
-            next_observations=(data.next_observations - mean) / std,
-            rewards=data.rewards,
-            terminations=data.terminations,
-            truncations=data.truncations,
-            episode_ids=data.episode_ids,
-            initial_observations=(data.initial_observations - mean) / std,
-            source=data.source,
-        )
-        return add_absorbing_states(layout) if self.absorbing else layout
-
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
-        self.expert_buffer = TransitionBuffer(self._network_layout(self.expert_data), self.device, self.rng)
-        self.union_buffer = TransitionBuffer(self._network_layout(self.union_data), self.device, self.rng)
+        expert, _ = self._loaded_data()
+        self.expert_buffer = TransitionBuffer(self.policy.network_layout(expert), self.device, self.rng)
+        self.union_buffer = TransitionBuffer(self.policy.network_layout(self.union_data), self.device, self.rng)
 
     # ------------------------------------------------------------------ model
 
@@ -191,30 +192,53 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.observation_space, self.action_space, self.lr_schedule, absorbing=self.absorbing, **self.policy_kwargs
         )
         self.policy = self.policy.to(self.device)
-        self._optimizer_names = []
         # every algorithm trains its actor at `learning_rate`; subclasses add their other networks' optimizers
-        self._make_optimizer("actor", self.policy.actor.parameters(), self.learning_rate)
+        self.actor_optimizer, self.actor_lr_schedule = self._make_optimizer(self.policy.actor.parameters(), self.learning_rate)
         if self.expert_data is not None and self.imperfect_data is not None:
             self._load_data()
             self.policy.set_normalizer(*self._normalizer_statistics())
 
-    def _make_optimizer(self, name: str, parameters: Iterable[th.nn.Parameter], learning_rate: float | Schedule) -> None:
-        """Create ``self.<name>_optimizer`` with its own learning-rate schedule ``self.<name>_lr_schedule``."""
+    def _make_optimizer(
+        self, parameters: Iterable[th.nn.Parameter], learning_rate: float | Schedule
+    ) -> tuple[th.optim.Optimizer, Schedule]:
+        """An optimizer of the policy's class over ``parameters`` and its own learning-rate schedule."""
         schedule = FloatSchedule(learning_rate)
-        optimizer = self.policy.optimizer_class(parameters, lr=schedule(1.0), **self.policy.optimizer_kwargs)
-        setattr(self, f"{name}_optimizer", optimizer)
-        setattr(self, f"{name}_lr_schedule", schedule)
-        self._optimizer_names.append(name)
+        optimizer_class: Callable[..., th.optim.Optimizer] = self.policy.optimizer_class
+        return optimizer_class(parameters, lr=schedule(1.0), **self.policy.optimizer_kwargs), schedule
+
+    def _optimizer(self, name: str) -> th.optim.Optimizer:
+        """The optimizer of the network ``name`` (one of :attr:`optimizer_names`)."""
+        optimizer: th.optim.Optimizer = getattr(self, f"{name}_optimizer")
+        return optimizer
+
+    def _optimize(self, loss: th.Tensor, *names: str, ascend: tuple[str, ...] = ()) -> None:
+        """One backward pass of ``loss``, then one step of each named optimizer.
+
+        Several networks' losses may be summed into ``loss`` when the networks are disjoint and each loss reaches only
+        its own (other inputs detached): each network then steps on its own loss's gradient, all from the same
+        pre-update parameters. The networks in ``ascend`` have their gradients negated: they maximise ``loss``.
+        """
+        optimizers = [self._optimizer(name) for name in names]
+        for optimizer in optimizers:
+            optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        for name in ascend:
+            for group in self._optimizer(name).param_groups:
+                for parameter in group["params"]:
+                    if parameter.grad is not None:
+                        parameter.grad.neg_()
+        for optimizer in optimizers:
+            optimizer.step()
 
     def _update_learning_rates(self) -> None:
-        for name in self._optimizer_names:
+        for name in self.optimizer_names:
             lr = getattr(self, f"{name}_lr_schedule")(self._current_progress_remaining)
-            update_learning_rate(getattr(self, f"{name}_optimizer"), lr)
+            update_learning_rate(self._optimizer(name), lr)
             self.logger.record(f"train/{name}_learning_rate", lr)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # the training stream's state, so a loaded model continues it exactly (``load`` puts it back into ``rng``)
-        return ["policy", *(f"{name}_optimizer" for name in self._optimizer_names)], ["_rng_state"]
+        return ["policy", *(f"{name}_optimizer" for name in self.optimizer_names)], ["_rng_state"]
 
     def save(
         self, path: str | Path | io.BufferedIOBase, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None
