@@ -138,8 +138,8 @@ def test_npz_and_dict_sources(tmp_path):
             {"observations": np.zeros((0, 3)), "actions": np.zeros((0, 1)), "next_observations": np.zeros((0, 3))},
             "no transitions",
         ),
-        ({"actions": np.array([[np.nan]] + [[0.0]] * 7)}, "'actions' holds 1 NaN/inf values \\(first at row 0\\)"),
-        ({"next_observations": np.full((8, 3), np.inf)}, "'next_observations' holds 24 NaN/inf"),
+        ({"actions": np.array([[np.nan]] + [[0.0]] * 7)}, "'actions' holds NaN/inf values in 1 rows \\(first row 0"),
+        ({"next_observations": np.full((8, 3), np.inf)}, "'next_observations' holds NaN/inf values in 8 rows"),
         ({"actions": np.zeros((7, 1))}, "'actions' has 7 rows"),
     ],
 )

@@ -121,3 +121,21 @@ def test_cells_with_fingerprinted_runs_are_marked_and_explained(results_dir: Pat
     lines = table(marked).splitlines()
     assert lines[2] == "| bc@beta=0 | 32.0 ± 1.2 (n=3) | 22.0 ± 1.2 (n=3)† |"
     assert "†: runs that record the content fingerprint" in table_note(marked)
+
+
+def test_a_killed_run_folder_is_not_an_extra_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import collections
+
+    import yaml
+    from test_trust import fake_run
+
+    config = yaml.dump(collections.OrderedDict(task="M1", n_timesteps=200))
+    finished = fake_run(tmp_path / "logs" / "bc" / "Pendulum-v1_1", config)
+    (finished / "Pendulum-v1.zip").write_bytes(b"model")
+    fake_run(tmp_path / "logs" / "bc" / "Pendulum-v1_2", config)  # killed: evaluations but no final model
+    results = load_results([tmp_path / "logs"])
+    assert [r["run_dir"] for r in results] == [str(finished.resolve())]
+    assert "Leaving out" in capsys.readouterr().out
+    rerun = fake_run(tmp_path / "logs" / "bc" / "Pendulum-v1_3", config)  # the same seed, finished again
+    (rerun / "Pendulum-v1.zip").write_bytes(b"model")
+    assert [r["run_dir"] for r in load_results([tmp_path / "logs"])] == [str(rerun.resolve())]

@@ -22,7 +22,13 @@ from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from sb3_demodice.common.buffers import TransitionBuffer
 from sb3_demodice.common.policies import OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions
+from sb3_demodice.data.transitions import (
+    SOURCE_EXPERT,
+    SOURCE_UNKNOWN,
+    DataError,
+    Transitions,
+    observation_statistics,
+)
 from sb3_demodice.safe_load import save_whole
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -32,6 +38,14 @@ NORMALIZE_CHOICES = ("imperfect", "expert", "union", None)
 
 class NonFiniteError(RuntimeError):
     """A loss or a parameter became NaN or inf; the parameters were restored to the last finite state."""
+
+
+def _load_role(role: str, data: DataSource, source: int) -> Transitions:
+    """:func:`load_transitions`, its errors naming the role (``expert_data``, ``imperfect_data``)."""
+    try:
+        return load_transitions(data, source=source)
+    except DataError as err:
+        raise DataError(f"{role}: {err}") from None
 
 
 class OfflineAlgorithm(BaseAlgorithm):
@@ -128,12 +142,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         observation_space, action_space = self._check_spaces()
         if self.expert_data is None or self.imperfect_data is None:
             raise ValueError(f"{type(self).__name__} needs expert_data and imperfect_data (Minari ids, arrays, ...).")
-        expert = load_transitions(self.expert_data, source=SOURCE_EXPERT)
+        expert = _load_role("expert_data", self.expert_data, SOURCE_EXPERT)
         unlabelled = expert.source == SOURCE_UNKNOWN
         if unlabelled.any():  # a new container: a caller's own Transitions keep their labels
             expert = replace(expert, source=np.where(unlabelled, SOURCE_EXPERT, expert.source))
         self.expert_data = expert
-        self.imperfect_data = load_transitions(self.imperfect_data, source=SOURCE_UNKNOWN)
+        self.imperfect_data = _load_role("imperfect_data", self.imperfect_data, SOURCE_UNKNOWN)
         obs_dim = int(np.prod(observation_space.shape))
         act_dim = int(np.prod(action_space.shape))
         low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
@@ -166,9 +180,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         if self.normalize_observations is None:
             return None, None
         expert, imperfect = self._loaded_data()
-        data = {"imperfect": imperfect, "expert": expert}.get(self.normalize_observations)
-        obs = self.union_data.observations if data is None else data.observations
-        return obs.mean(axis=0), obs.std(axis=0)
+        parts = {"imperfect": [imperfect], "expert": [expert], "union": [expert, imperfect]}[self.normalize_observations]
+        return observation_statistics([part.observations for part in parts])
 
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""

@@ -23,7 +23,16 @@ from sb3_demodice.data.rollouts import (
     rollout_batched,
     scripted_policy,
 )
-from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, stored_returns, write_dataset
+from sb3_demodice.data.storage import (
+    check_env,
+    check_namespace,
+    check_writable,
+    dataset_exists,
+    dataset_id,
+    datasets_root,
+    stored_returns,
+    write_dataset,
+)
 from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
@@ -212,6 +221,8 @@ def collect(
     import minari
 
     check_env(env_id)
+    check_namespace(namespace)
+    check_writable(datasets_root(), "the Minari datasets folder (MINARI_DATASETS_PATH)")
     defaults = ENV_DEFAULTS.get(env_id, EnvDefaults())
     algo = expert or defaults.expert
     if algo not in ("scripted", *ALGORITHMS):
@@ -232,6 +243,8 @@ def collect(
         return report
 
     run_dir = Path(work_dir or Path("logs") / "experts" / f"{env_id}_{algo}_seed{seed}").resolve()
+    if algo != "scripted" and expert_model is None:
+        check_writable(run_dir, "the expert's work dir (--work-dir)")
     policy, trained = _expert(env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar, trust_expert_model)
     if trained is not None:  # on-policy algorithms round the budget up to whole rollouts
         report.train_seconds, steps = trained.seconds, trained.model.num_timesteps

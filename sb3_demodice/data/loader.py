@@ -41,17 +41,28 @@ def from_arrays(arrays: Mapping[str, Any], source: int = SOURCE_UNKNOWN) -> Tran
     n = len(obs)
     if n == 0:
         raise DataError("The array dataset has no transitions: pass at least one (observation, action, next_observation).")
+    for key in ("actions", "next_observations", "rewards", "terminations", "dones", "truncations", "episode_ids", "source"):
+        if key in arrays and len(np.asarray(arrays[key])) != n:
+            raise DataError(
+                f"'{key}' has {len(np.asarray(arrays[key]))} rows but 'observations' has {n}: every array needs one row "
+                "per transition (cut or repair the longer one)."
+            )
     terminations = np.asarray(arrays.get("terminations", arrays.get("dones", np.zeros(n))), dtype=bool).reshape(-1)
     truncations = np.asarray(arrays.get("truncations", np.zeros(n)), dtype=bool).reshape(-1)
     if "episode_ids" in arrays:
         episode_ids = np.asarray(arrays["episode_ids"], dtype=np.int64).reshape(-1)
     else:
-        ends = (terminations | truncations)[:n]
-        episode_ids = np.r_[0, np.cumsum(ends[:-1])]
+        episode_ids = np.r_[0, np.cumsum((terminations | truncations)[:-1])]
+    starts = _episode_starts(episode_ids)
     if "initial_observations" in arrays:
         initial = np.asarray(arrays["initial_observations"], dtype=np.float32).reshape(-1, obs.shape[1])
+        if len(initial) != len(starts):
+            raise DataError(
+                f"'initial_observations' has {len(initial)} rows but the data hold {len(starts)} episodes (by episode_ids, "
+                "or by terminations/truncations): give one initial observation per episode, in episode order."
+            )
     else:
-        initial = obs[_episode_starts(episode_ids)]
+        initial = obs[starts]
     return Transitions(
         observations=obs,
         actions=_rows(arrays["actions"]),
@@ -101,6 +112,8 @@ def from_trajectories(trajectories: Sequence[Any], source: int = SOURCE_UNKNOWN)
         obs = np.asarray(traj.obs, dtype=np.float32)
         acts = np.asarray(traj.acts, dtype=np.float32)
         steps = len(acts)
+        if steps == 0:
+            raise DataError(f"Trajectory {i} has no steps ({len(obs)} observation, 0 actions): drop it from the list.")
         if len(obs) != steps + 1:
             raise DataError(f"Trajectory {i} has {len(obs)} observations for {steps} actions; it needs N+1 observations.")
         obs = obs.reshape(steps + 1, -1)

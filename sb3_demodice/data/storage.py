@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
+import re
 import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_demodice.data.minari import minari_transitions
+from sb3_demodice.data.minari import minari_transitions, process_alive
 from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
@@ -25,7 +28,13 @@ def datasets_root() -> Path:
     """The local Minari datasets folder (``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``)."""
     from minari.storage.datasets_root_dir import get_dataset_path
 
-    return Path(get_dataset_path())
+    try:
+        return Path(get_dataset_path())  # Minari creates it
+    except OSError as err:
+        raise DataError(
+            f"Can not write to the Minari datasets folder (MINARI_DATASETS_PATH) {err.filename} ({err.strerror or err}): "
+            "choose a writable folder."
+        ) from None
 
 
 def dataset_exists(dataset_id: str) -> bool:
@@ -46,6 +55,25 @@ def _datasets_path(path: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` (``flock``) for the block; released when the process dies, so never stale."""
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _remove_leftovers(root: Path) -> None:
+    """Delete the ``.tmp-<pid>-*`` and ``.old-<pid>-*`` folders of writers that are gone (killed mid-write)."""
+    for folder in [*root.glob(".tmp-*"), *root.glob(".old-*")]:
+        parts = folder.name.split("-")  # [".tmp", pid, hex]; older writers named no pid
+        if not (len(parts) == 3 and parts[1].isdigit() and process_alive(int(parts[1]))):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
 def write_dataset(
     dataset_id: str,
     episodes: list[EpisodeBuffer],
@@ -59,7 +87,8 @@ def write_dataset(
     """Store episodes as a Minari dataset with Minari's own writer, atomically.
 
     The dataset is written under a hidden temporary folder of the datasets root and renamed into place only when
-    complete, so an interrupted or failed write (disk full, Ctrl-C) leaves no half-written dataset.
+    complete, so an interrupted or failed write (disk full, Ctrl-C) leaves no half-written dataset; concurrent
+    writers of one id take turns at the swap, and the temporary folders of killed writers are removed.
 
     :param dataset_id: e.g. ``"sb3demodice/pendulum/expert-v0"``
     :param episodes: from :func:`~sb3_demodice.data.rollouts.rollout_episodes`
@@ -78,7 +107,8 @@ def write_dataset(
         raise DataError(f"Dataset '{dataset_id}' already exists at {final}: pass force=True (--force) to replace it.")
     if not episodes:
         raise DataError(f"No episodes to write for '{dataset_id}'.")
-    tmp_root = root / f".tmp-{uuid.uuid4().hex}"
+    _remove_leftovers(root)
+    tmp_root = root / f".tmp-{os.getpid()}-{uuid.uuid4().hex}"
     try:
         with _datasets_path(tmp_root):
             dataset = minari.create_dataset_from_buffers(
@@ -87,17 +117,36 @@ def write_dataset(
             if metadata:
                 dataset.storage.update_metadata(metadata)
         namespace = minari.dataset.minari_dataset.parse_dataset_id(dataset_id)[0]
-        if namespace is not None and namespace not in minari.namespace.list_local_namespaces():
-            minari.namespace.create_namespace(namespace)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        trash = root / f".old-{uuid.uuid4().hex}"
-        if final.exists():
-            final.rename(trash)
-        (tmp_root / dataset_id).rename(final)
+        trash = root / f".old-{os.getpid()}-{uuid.uuid4().hex}"
+        with _locked(root / ".write.lock"):  # writers of one id take turns to swap: none finds the other's half-swap
+            if namespace is not None and namespace not in minari.namespace.list_local_namespaces():
+                minari.namespace.create_namespace(namespace)
+            final.parent.mkdir(parents=True, exist_ok=True)
+            if final.exists():
+                final.rename(trash)
+            (tmp_root / dataset_id).rename(final)
         shutil.rmtree(trash, ignore_errors=True)
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
     return minari.load_dataset(dataset_id)
+
+
+def check_namespace(namespace: str) -> None:
+    """Refuse a dataset namespace that is not a plain name (a path, ``..``, spaces): it would write elsewhere."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", namespace):
+        raise DataError(
+            f"--namespace {namespace!r} is not a plain name: use letters, digits, '-' and '_' (e.g. 'sb3demodice')."
+        )
+
+
+def check_writable(folder: Path, what: str) -> None:
+    """Create ``folder`` if needed and write a probe file in it, or raise :class:`DataError` before any work is done."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-check-"):
+            pass
+    except OSError as err:
+        raise DataError(f"Can not write to {what} {folder} ({err.strerror or err}): choose a writable folder.") from None
 
 
 def env_name(env_id: str) -> str:

@@ -11,6 +11,11 @@ import numpy as np
 SOURCE_UNKNOWN, SOURCE_NON_EXPERT, SOURCE_EXPERT = -1, 0, 1
 
 
+#: Observations and actions beyond this magnitude are refused: no env reports them, and squaring them (variance,
+#: losses) overflows float32, which made every normalised state 0 and the policy constant without an error.
+MAX_ABS_VALUE = 1e10
+
+
 class DataError(ValueError):
     """Raised when a dataset can not be used: empty, non-finite, inconsistent or not matching the env."""
 
@@ -89,13 +94,8 @@ class Transitions:
             )
         if len(self.initial_observations) == 0 or self.initial_observations.shape[1:] != self.observations.shape[1:]:
             raise DataError(f"initial_observations must be (E>=1, {self.obs_dim}), got {self.initial_observations.shape}.")
-        for name in ("observations", "actions", "next_observations", "initial_observations"):
-            bad = ~np.isfinite(getattr(self, name))
-            if bad.any():
-                row = int(np.argwhere(bad)[0][0])
-                raise DataError(
-                    f"'{name}' holds {int(bad.sum())} NaN/inf values (first at row {row}): drop or repair those transitions."
-                )
+        for name in ("observations", "actions", "next_observations", "initial_observations", "rewards"):
+            _check_values(name, getattr(self, name), None if name == "rewards" else MAX_ABS_VALUE)
 
     def fingerprint(self) -> str:
         """A content hash of the data (16 hex digits): equal exactly when every array but ``source`` is bit-equal.
@@ -126,6 +126,38 @@ class Transitions:
     def with_source(self, label: int) -> Transitions:
         """The same transitions with every ``source`` label set to ``label``."""
         return replace(self, source=np.full(len(self), label, dtype=np.int8))
+
+
+def _check_values(name: str, values: np.ndarray, limit: float | None) -> None:
+    """Refuse NaN/inf (and magnitudes above ``limit``) naming the first bad row; the common case reads min and max only."""
+    low, high = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
+    if np.isfinite(low) and np.isfinite(high) and (limit is None or max(-low, high) <= limit):
+        return
+    flat = values.reshape(len(values), -1)
+    bad = ~np.isfinite(flat) if limit is None else ~(np.abs(flat) <= limit)
+    rows = np.flatnonzero(bad.any(axis=1))
+    row = int(rows[0])
+    what = "NaN/inf values" if limit is None or not np.isfinite(flat[row]).all() else f"values beyond +-{limit:g}"
+    raise DataError(
+        f"'{name}' holds {what} in {len(rows)} rows (first row {row}: {flat[row].tolist()}): drop or repair those "
+        "transitions (a sensor fault or an unfilled value)."
+    )
+
+
+def observation_statistics(parts: list[np.ndarray], chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (obs_dim,) over the rows of all ``parts`` (each (N_i, obs_dim)), accumulated in float64 a chunk of
+    rows at a time: no float32 overflow, and no concatenated or float64 copy of the data.
+
+    :raises DataError: when a statistic is not finite (never for data that passed :meth:`Transitions.validate`)
+    """
+    count = sum(len(part) for part in parts)
+    total = sum(part[i : i + chunk].sum(axis=0, dtype=np.float64) for part in parts for i in range(0, len(part), chunk))
+    mean = total / count
+    squares = sum(np.square(part[i : i + chunk] - mean).sum(axis=0) for part in parts for i in range(0, len(part), chunk))
+    std = np.sqrt(squares / count)
+    if not (np.isfinite(mean).all() and np.isfinite(std).all()):
+        raise DataError(f"Observation statistics are not finite (mean {mean.tolist()}, std {std.tolist()}): repair the data.")
+    return mean.astype(np.float32), std.astype(np.float32)
 
 
 def concatenate(parts: list[Transitions]) -> Transitions:

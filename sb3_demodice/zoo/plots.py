@@ -32,9 +32,12 @@ def _is_result(data: Any) -> bool:
 
 
 def load_results(paths: Iterable[str | Path], last_k: int = LAST_K) -> list[dict[str, Any]]:
-    """Every result under ``paths``: sweep JSON files, and rl-zoo run folders (any folder with ``evaluations.npz``).
+    """Every finished result under ``paths``, once per (label, env, task, seed): sweep JSON files, and rl-zoo run
+    folders (any folder with ``evaluations.npz``).
 
-    Folders are searched recursively; a run found both ways counts once (keyed by its run folder).
+    Folders are searched recursively; a run found both ways counts once (keyed by its run folder). A run folder
+    without its final model (``<env>.zip``: killed or still running) is left out, and of several finished runs of
+    one seed the latest counts.
     """
     found: dict[str, dict[str, Any]] = {}
     for path in map(Path, paths):
@@ -44,17 +47,29 @@ def load_results(paths: Iterable[str | Path], last_k: int = LAST_K) -> list[dict
         for file in files:
             data = json.loads(file.read_text())
             if _is_result(data):
-                # stored results name their run folder relative to their log folder: those are keyed by file
-                run_dir = Path(data.get("run_dir") or file)
-                found.setdefault(str((run_dir if run_dir.is_absolute() else file).resolve()), data)
+                found.setdefault(str(Path(data.get("run_dir") or file).resolve()), data)
         runs = [] if path.is_file() else sorted(p.parent.resolve() for p in path.rglob("evaluations.npz"))
         for run_dir in runs:
-            if str(run_dir) not in found:
-                result = run_result(run_dir, last_k)
-                found[str(run_dir)] = {**result, "label": result["algo"]}
+            if str(run_dir) in found:
+                continue
+            result = run_result(run_dir, last_k)
+            if not (run_dir / f"{result['env']}.zip").is_file():
+                print(f"Leaving out {run_dir}: it has no final model {result['env']}.zip (killed or still running).")
+                continue
+            found[str(run_dir)] = {
+                **result,
+                "label": result["algo"],
+                "_mtime": (run_dir / f"{result['env']}.zip").stat().st_mtime,
+            }
     if not found:
         raise ValueError(f"No results found in {[str(p) for p in paths]}.")
-    return list(found.values())
+    per_seed: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for result in sorted(found.values(), key=lambda r: r.get("_mtime", 0.0)):
+        key = (result.get("label", result["algo"]), result["env"], str(result["task"]), result["seed"])
+        if key in per_seed:
+            print(f"Counting seed {key[3]} of {key[:3]} once: the latest of its runs ({result.get('run_dir')}).")
+        per_seed[key] = result
+    return [{k: v for k, v in result.items() if k != "_mtime"} for result in per_seed.values()]
 
 
 def _task_key(task: str) -> tuple[int, str]:
