@@ -1,8 +1,12 @@
-"""Peak memory and time of loading 1M transitions from a real Minari dataset, first load and cached load.
+"""Peak memory and time of loading 1M transitions from a real Minari dataset, first load and cached load, and the
+memory of training on them.
 
 Writes a synthetic HalfCheetah-shaped dataset (1000 episodes x 1000 steps, obs 17, act 6) with Minari's writer into a
 temporary MINARI_DATASETS_PATH, then loads it in fresh subprocesses and reports the peak RSS growth as a ratio to the
 bytes of the float32 arrays produced (target: <= 1.5), and the cached load's time as a ratio to the first load's.
+Training (BC and DemoDICE, the dataset as D^I and its first 10 episodes as D^E, a few gradient steps): the peak
+RSS growth from the loaded arrays to the end of ``learn`` and the growth that stays after it, as ratios to the
+bytes of the loaded arrays (targets: peak <= 2, steady <= 1.5).
 
     python benchmarks/load_memory.py [--episodes 1000] [--steps 1000]
 """
@@ -53,6 +57,45 @@ print(json.dumps({"transitions": len(data), "seconds": seconds, "rss_growth_byte
 """
 
 
+TRAIN_CHILD = """
+import json, os, sys, threading, time
+import gymnasium as gym
+import torch as th
+th.set_num_threads(1)
+from sb3_demodice import BC, DemoDICE
+from sb3_demodice.data.minari import minari_transitions
+
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+algo = {"BC": BC, "DemoDICE": DemoDICE}[sys.argv[1]]
+imperfect = minari_transitions("bench/cheetah/synthetic-v0")
+expert = minari_transitions("bench/cheetah/synthetic-v0", list(range(10)))
+fields = ("observations", "actions", "next_observations", "rewards", "terminations", "truncations", "episode_ids",
+          "initial_observations", "source")
+nbytes = sum(getattr(part, k).nbytes for part in (expert, imperfect) for k in fields)
+env = gym.make("HalfCheetah-v5")
+before = peak = rss()
+done = False
+
+def watch():
+    global peak
+    while not done:
+        peak = max(peak, rss())
+        time.sleep(0.002)
+
+watcher = threading.Thread(target=watch)
+watcher.start()
+model = algo("MlpPolicy", env, expert, imperfect, policy_kwargs={"net_arch": [32]}, batch_size=64, seed=0).learn(5)
+done = True
+watcher.join()
+peak = max(peak, rss())
+print(json.dumps({"peak_over_arrays": (peak - before) / nbytes, "steady_over_arrays": (rss() - before) / nbytes,
+                  "array_mb": nbytes / 2**20}))
+"""
+
+
 def write_dataset(episodes: int, steps: int) -> None:
     from minari.data_collector import EpisodeBuffer
 
@@ -82,6 +125,12 @@ def main() -> None:
         write_seconds = time.perf_counter() - start
         runs = [json.loads(subprocess.run([sys.executable, "-c", CHILD], check=True, capture_output=True, text=True).stdout)
                 for _ in range(2)]  # fmt: skip
+        training = {
+            algo: json.loads(
+                subprocess.run([sys.executable, "-c", TRAIN_CHILD, algo], check=True, capture_output=True, text=True).stdout
+            )
+            for algo in ("BC", "DemoDICE")
+        }
     first, cached = runs
     result = {
         "transitions": first["transitions"],
@@ -92,6 +141,7 @@ def main() -> None:
         "array_mb": first["array_bytes"] / 2**20,
         "first_load_peak_over_arrays": first["rss_growth_bytes"] / first["array_bytes"],
         "cached_load_peak_over_arrays": cached["rss_growth_bytes"] / cached["array_bytes"],
+        **{f"train_{algo}_{key}": value for algo, values in training.items() for key, value in values.items()},
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")

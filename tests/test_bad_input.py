@@ -54,7 +54,8 @@ def test_inconsistent_arrays_are_refused() -> None:
     with pytest.raises(DataError, match="'terminations' has 23 rows but 'observations' has 20"):
         from_arrays({**arrays(), "terminations": np.zeros(23, bool)})
     with pytest.raises(DataError, match="'initial_observations' has 7 rows but the data hold 1 episodes"):
-        from_arrays({**arrays(), "initial_observations": np.zeros((7, 3))})
+        from_arrays({**arrays(), "terminations": np.zeros(20, bool), "initial_observations": np.zeros((7, 3))})
+    assert from_arrays({**arrays(), "initial_observations": np.zeros((7, 3))}).n_episodes == 7  # samples of p0
     trajectories = [
         SimpleNamespace(obs=np.zeros((4, 3)), acts=np.zeros((3, 1))),
         SimpleNamespace(obs=np.zeros((1, 3)), acts=np.zeros((0, 1))),

@@ -147,7 +147,9 @@ class BCND(OfflineAlgorithm):
         """R(s, a) on every transition of D and eta, from the current ensemble."""
         buffer, ensemble = self.union_buffer, self.policy.actor
         log_probs, log_peaks = [], []
-        for obs, actions in zip(buffer.observations.split(WEIGHT_CHUNK), buffer.actions.split(WEIGHT_CHUNK), strict=True):
+        for rows in th.arange(len(buffer), device=self.device).split(WEIGHT_CHUNK):
+            batch = buffer.rows(rows)
+            obs, actions = batch.observations, batch.actions
             log_probs.append(ensemble.log_probs(obs, actions))
             log_peaks.append(ensemble.log_probs_at_mean(obs))
         self._weights = ensemble_weights(th.cat(log_probs, dim=1))
@@ -170,7 +172,8 @@ class BCND(OfflineAlgorithm):
                 self._restart(member)
             shard = self._shards[k]
             idx = shard[th.randint(0, len(shard), (batch_size,), device=self.device, generator=self.rng)]
-            obs, actions = self.union_buffer.observations[idx], self.union_buffer.actions[idx]
+            batch = self.union_buffer.rows(idx)
+            obs, actions = batch.observations, batch.actions
             loss = bcnd_loss(member.log_prob(obs, actions), self._weights[idx])
             update_learning_rate(self.actor_optimizer, zeta * self.eta)
             self.logger.record("train/actor_learning_rate", zeta * self.eta)

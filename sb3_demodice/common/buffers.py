@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch as th
@@ -26,46 +26,123 @@ class TransitionBatch(NamedTuple):
     source: th.Tensor  # (B,) int8
 
 
+class NetworkLayout(Protocol):
+    """What the buffer needs of the policy to put data in network layout (see :class:`OfflinePolicy`)."""
+
+    absorbing: bool
+
+    def net_observation(self, obs: th.Tensor) -> th.Tensor: ...
+
+    def net_action(self, actions: np.ndarray) -> np.ndarray: ...
+
+
 class TransitionBuffer:
-    """A :class:`Transitions` moved once to a device, sampled with index tensors drawn on that device.
+    """A :class:`Transitions` on a device, sampled with index tensors drawn on that device, in network layout.
 
-    Observations are stored as the networks see them (normalised, with the absorbing flag column when used) and
-    actions already scaled to (-1, 1), so sampling is a few ``index_select`` calls and nothing leaves the device.
+    The raw observations stay as they are (on the CPU the tensors share the data's memory) and each batch is put
+    in network layout when drawn: normalised, with the absorbing flag column and the DAC absorbing transitions of
+    :func:`~sb3_demodice.data.transitions.add_absorbing_states` when ``layout.absorbing`` (rows ``N..N+K-1``, one
+    per terminal transition). The rows equal ``layout.network_layout(data)`` bit for bit; only the (N, A) scaled
+    actions are stored anew, so training holds about one copy of the data instead of three.
 
-    :param data: the transitions, already in network layout
+    :param data: the transitions, raw (or already in network layout when ``layout`` is None)
     :param device: where the tensors live
     :param generator: the random stream of the batch indices, a ``torch.Generator`` on ``device`` (the model's
         ``rng``); ``None`` draws from torch's global generator
+    :param layout: the policy whose :meth:`net_observation` and :meth:`net_action` give the network layout;
+        ``None``: the data are used as they are
     """
 
-    def __init__(self, data: Transitions, device: th.device | str, generator: th.Generator | None = None) -> None:
+    def __init__(
+        self,
+        data: Transitions,
+        device: th.device | str,
+        generator: th.Generator | None = None,
+        layout: NetworkLayout | None = None,
+    ) -> None:
         self.device = th.device(device)
         self.generator = generator
-
-        def put(x: np.ndarray, dtype: th.dtype = th.float32) -> th.Tensor:
-            return th.as_tensor(x, device=self.device).to(dtype)
-
-        self.observations = put(data.observations)
-        self.actions = put(data.actions)
-        self.next_observations = put(data.next_observations)
-        self.terminations = put(data.terminations)
-        self.source = put(data.source, th.int8)
-        self.initial_observations = put(data.initial_observations)
-        self.size = len(data)
+        self.layout = layout
+        self.absorbing = bool(layout is not None and layout.absorbing)
+        self.n_real = len(data)
+        self._raw_observations = th.as_tensor(data.observations, device=self.device)
+        self._raw_next_observations = th.as_tensor(data.next_observations, device=self.device)
+        self._terminal = th.as_tensor(data.terminations, device=self.device)
+        self._raw_source = th.as_tensor(data.source, device=self.device)
+        actions = data.actions if layout is None else layout.net_action(data.actions)
+        self._terminal_rows = th.as_tensor(np.flatnonzero(data.terminations) if self.absorbing else np.zeros(0, np.int64))
+        self._terminal_rows = self._terminal_rows.to(self.device)
+        self.size = self.n_real + len(self._terminal_rows)
+        real_actions = th.as_tensor(actions, device=self.device, dtype=th.float32)
+        self.actions = th.cat([real_actions, real_actions.new_zeros(len(self._terminal_rows), real_actions.shape[1])])
+        self.initial_observations = self._net(th.as_tensor(data.initial_observations, device=self.device))
 
     def __len__(self) -> int:
         return self.size
 
+    def _net(self, obs: th.Tensor) -> th.Tensor:
+        with th.no_grad():
+            return obs.float() if self.layout is None else self.layout.net_observation(obs)
+
+    def rows(self, idx: th.Tensor) -> TransitionBatch:
+        """Rows ``idx`` (B,) in network layout; with absorbing states, rows >= N are the absorbing transitions."""
+        if not self.absorbing:
+            return TransitionBatch(
+                self._net(self._raw_observations.index_select(0, idx)),
+                self.actions.index_select(0, idx),
+                self._net(self._raw_next_observations.index_select(0, idx)),
+                self._terminal.index_select(0, idx).float(),
+                self._raw_source.index_select(0, idx),
+            )
+        real = idx < self.n_real
+        row = th.where(
+            real,
+            idx,
+            self._terminal_rows.index_select(0, (idx - self.n_real).clamp(min=0)) if len(self._terminal_rows) else idx,
+        )
+        absorbed = ~real | self._terminal.index_select(0, row)  # the next state is the absorbing one
+        obs = self._with_absorbing(self._net(self._raw_observations.index_select(0, row)), ~real)
+        next_obs = self._with_absorbing(self._net(self._raw_next_observations.index_select(0, row)), absorbed)
+        terminations = th.zeros(len(idx), device=self.device)  # nothing terminates: the absorbing state bootstraps
+        return TransitionBatch(
+            obs, self.actions.index_select(0, idx), next_obs, terminations, self._raw_source.index_select(0, row)
+        )
+
+    @staticmethod
+    def _with_absorbing(obs: th.Tensor, absorbing: th.Tensor) -> th.Tensor:
+        """Rows of network observations (B, D) replaced by the absorbing state (zeros, flag 1) where ``absorbing``."""
+        state = th.zeros(obs.shape[1], device=obs.device)
+        state[-1] = 1.0
+        return th.where(absorbing[:, None], state, obs)
+
+    def absorbing_rows(self) -> th.Tensor:
+        """(size,) bool: which rows' observation is the absorbing state."""
+        return th.arange(self.size, device=self.device) >= self.n_real
+
+    @property
+    def observations(self) -> th.Tensor:
+        """Every row's network observation (size, D), computed on access (a full copy: for inspection, not training)."""
+        return self.rows(th.arange(self.size, device=self.device)).observations
+
+    @property
+    def next_observations(self) -> th.Tensor:
+        """Every row's next network observation (size, D), computed on access."""
+        return self.rows(th.arange(self.size, device=self.device)).next_observations
+
+    @property
+    def terminations(self) -> th.Tensor:
+        """(size,) float 0/1, computed on access."""
+        return self.rows(th.arange(self.size, device=self.device)).terminations
+
+    @property
+    def source(self) -> th.Tensor:
+        """(size,) int8 source labels, computed on access."""
+        return self.rows(th.arange(self.size, device=self.device)).source
+
     def sample(self, batch_size: int) -> TransitionBatch:
         """Draw ``batch_size`` transitions uniformly with replacement."""
         idx = th.randint(0, self.size, (batch_size,), device=self.device, generator=self.generator)
-        return TransitionBatch(
-            self.observations.index_select(0, idx),
-            self.actions.index_select(0, idx),
-            self.next_observations.index_select(0, idx),
-            self.terminations.index_select(0, idx),
-            self.source.index_select(0, idx),
-        )
+        return self.rows(idx)
 
     def sample_initial(self, batch_size: int) -> th.Tensor:
         """Draw ``batch_size`` initial observations uniformly with replacement: (B, D)."""

@@ -186,8 +186,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
         expert, _ = self._loaded_data()
-        self.expert_buffer = TransitionBuffer(self.policy.network_layout(expert), self.device, self.rng)
-        self.union_buffer = TransitionBuffer(self.policy.network_layout(self.union_data), self.device, self.rng)
+        self.expert_buffer = TransitionBuffer(expert, self.device, self.rng, self.policy)
+        self.union_buffer = TransitionBuffer(self.union_data, self.device, self.rng, self.policy)
 
     # ------------------------------------------------------------------ model
 

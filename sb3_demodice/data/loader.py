@@ -32,7 +32,8 @@ def from_arrays(arrays: Mapping[str, Any], source: int = SOURCE_UNKNOWN) -> Tran
     Required keys: ``observations`` (N, obs_dim), ``actions`` (N, act_dim), ``next_observations`` (N, obs_dim).
     Optional: ``rewards``, ``terminations`` (or ``dones``), ``truncations``, ``episode_ids``, ``initial_observations``,
     ``source``. Without ``episode_ids`` an episode ends at each termination or truncation; without
-    ``initial_observations`` the first observation of each episode is used.
+    ``initial_observations`` the first observation of each episode is used; with episodes given (``episode_ids``,
+    ``terminations`` or ``truncations``) it needs one row per episode, else its rows are samples of p0.
     """
     missing = [k for k in ("observations", "actions", "next_observations") if k not in arrays]
     if missing:
@@ -56,7 +57,8 @@ def from_arrays(arrays: Mapping[str, Any], source: int = SOURCE_UNKNOWN) -> Tran
     starts = _episode_starts(episode_ids)
     if "initial_observations" in arrays:
         initial = np.asarray(arrays["initial_observations"], dtype=np.float32).reshape(-1, obs.shape[1])
-        if len(initial) != len(starts):
+        structured = any(key in arrays for key in ("episode_ids", "terminations", "dones", "truncations"))
+        if structured and len(initial) != len(starts):
             raise DataError(
                 f"'initial_observations' has {len(initial)} rows but the data hold {len(starts)} episodes (by episode_ids, "
                 "or by terminations/truncations): give one initial observation per episode, in episode order."

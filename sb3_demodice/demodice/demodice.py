@@ -217,7 +217,7 @@ class DemoDICE(OfflineAlgorithm):
         self._absorbing_log_ratio = math.nan
         if self.absorbing and self.absorbing_reward == "exact":
             self._absorbing_log_ratio = absorbing_log_ratio(
-                is_absorbing(self.expert_buffer.observations), is_absorbing(self.union_buffer.observations)
+                self.expert_buffer.absorbing_rows(), self.union_buffer.absorbing_rows()
             )
 
     def _reward(self, union: TransitionBatch, union_logits: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
