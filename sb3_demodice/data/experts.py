@@ -14,6 +14,7 @@ import numpy as np
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_demodice.data.transitions import DataError
 from sb3_demodice.safe_load import save_whole
@@ -174,7 +175,7 @@ def save_checkpoint(model: BaseAlgorithm, work_dir: Path, recorder: TransitionRe
     folder = work_dir / f"checkpoint-{model.num_timesteps}-{uuid.uuid4().hex[:8]}"
     folder.mkdir()
     model.save(folder / CHECKPOINT_FILES[0])
-    if hasattr(model, "replay_buffer"):
+    if isinstance(model, OffPolicyAlgorithm):
         model.save_replay_buffer(folder / CHECKPOINT_FILES[1])
     recorder.save(folder / CHECKPOINT_FILES[2])
     tmp = work_dir / f".{CHECKPOINT}.tmp"
@@ -199,7 +200,7 @@ def load_checkpoint(work_dir: Path, algo: str, env_id: str) -> tuple[BaseAlgorit
     pointer = json.loads((work_dir / CHECKPOINT).read_text())
     folder = work_dir / pointer["folder"]
     model = load_model(folder / CHECKPOINT_FILES[0], algo, env_id)
-    if (folder / CHECKPOINT_FILES[1]).exists():
+    if isinstance(model, OffPolicyAlgorithm) and (folder / CHECKPOINT_FILES[1]).exists():
         model.load_replay_buffer(folder / CHECKPOINT_FILES[1])
     recording = TransitionRecorder.load(folder / CHECKPOINT_FILES[2])
     recorded = sum(len(episode.actions) for episode in recording)
@@ -257,11 +258,14 @@ def refill_replay_buffer(model: BaseAlgorithm, recording: list[RecordedEpisode])
     step is a termination or a timeout (SB3 masks out a timeout's ``done``, so an episode still running when
     training stopped is bootstrapped, as it would have been).
     """
+    if not isinstance(model, OffPolicyAlgorithm) or model.replay_buffer is None:
+        raise TypeError(f"{type(model).__name__} has no replay buffer to refill.")
+    buffer = model.replay_buffer
     for episode in recording:
         last = len(episode.actions) - 1
         for t, action in enumerate(episode.actions):
             done = t == last
-            model.replay_buffer.add(
+            buffer.add(
                 episode.observations[t][None],
                 episode.observations[t + 1][None],
                 model.policy.scale_action(action[None]),
@@ -314,7 +318,7 @@ def train_expert(
                 print(f"WARNING: {total_timesteps} steps were asked for, but without recording.npz the run cannot go on.")
             return TrainedExpert(model, recording, _snapshots(work_dir), 0.0)
         print(f"Training the expert in {work_dir} on from step {model.num_timesteps} to {total_timesteps}")
-        if hasattr(model, "replay_buffer"):  # the finished run kept no buffer: rebuild it from the recording
+        if isinstance(model, OffPolicyAlgorithm):  # the finished run kept no buffer: rebuild it from the recording
             model = load_model(work_dir / "expert.zip", algo, env_id, buffer_size=max(total_timesteps, 1))
             refill_replay_buffer(model, recording)
         recorder = TransitionRecorder(recording)

@@ -9,7 +9,7 @@ import warnings
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -190,7 +190,7 @@ def _write_cache(path: Path, key: str, arrays: dict[str, np.ndarray]) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_tmp(path.parent)
-        np.savez(tmp, **arrays, **{CONTENT_CHECK: _content_check(key, arrays)})
+        np.savez(tmp, **cast(dict[str, Any], arrays), **{CONTENT_CHECK: _content_check(key, arrays)})
         os.replace(tmp, path)  # atomic: a reader never sees half a file
     except OSError as err:
         with contextlib.suppress(OSError):
