@@ -134,6 +134,7 @@ class BCND(OfflineAlgorithm):
         super()._prepare_buffers()
         if len(self.union_buffer) < self.n_policies:
             raise ValueError(f"BCND needs at least n_policies={self.n_policies} transitions, got {len(self.union_buffer)}.")
+        assert self._shard_seed is not None  # drawn in _setup_model
         shuffle = th.Generator(device=self.device).manual_seed(self._shard_seed)
         self._shards = th.randperm(len(self.union_buffer), device=self.device, generator=shuffle).chunk(self.n_policies)
         if self.num_timesteps < self.iteration_timesteps:

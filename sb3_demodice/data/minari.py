@@ -163,7 +163,7 @@ def _content_check(key: str, arrays: dict[str, np.ndarray]) -> np.ndarray:
     for name in sorted(arrays):
         value = np.ascontiguousarray(arrays[name])
         crc = zlib.crc32(f"|{name}:{value.dtype.str}:{value.shape}|".encode(), crc)
-        crc = zlib.crc32(memoryview(value).cast("B"), crc)
+        crc = zlib.crc32(value.reshape(-1).view(np.uint8).data, crc)
     return np.array(crc, dtype=np.uint32)
 
 
@@ -190,7 +190,7 @@ def _write_cache(path: Path, key: str, arrays: dict[str, np.ndarray]) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_tmp(path.parent)
-        np.savez(tmp, **cast(dict[str, Any], arrays), **{CONTENT_CHECK: _content_check(key, arrays)})
+        np.savez(tmp, **cast(dict[str, Any], {**arrays, CONTENT_CHECK: _content_check(key, arrays)}))
         os.replace(tmp, path)  # atomic: a reader never sees half a file
     except OSError as err:
         with contextlib.suppress(OSError):
