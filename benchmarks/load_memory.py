@@ -4,9 +4,9 @@ memory of training on them.
 Writes a synthetic HalfCheetah-shaped dataset (1000 episodes x 1000 steps, obs 17, act 6) with Minari's writer into a
 temporary MINARI_DATASETS_PATH, then loads it in fresh subprocesses and reports the peak RSS growth as a ratio to the
 bytes of the float32 arrays produced (target: <= 1.5), and the cached load's time as a ratio to the first load's.
-Training (BC and DemoDICE, the dataset as D^I and its first 10 episodes as D^E, a few gradient steps): the peak
-RSS growth from the loaded arrays to the end of ``learn`` and the growth that stays after it, as ratios to the
-bytes of the loaded arrays (targets: peak <= 2, steady <= 1.5).
+Training (BC and DemoDICE, the dataset as D^I and its first 10 episodes as D^E, a few gradient steps, after a
+warm-up model on D^E alone): the peak RSS growth from the loaded arrays to the end of ``learn`` and the growth that
+stays after it, as ratios to the bytes of the loaded arrays (targets: peak <= 2, steady <= 1.5).
 
     python benchmarks/load_memory.py [--episodes 1000] [--steps 1000]
 """
@@ -76,6 +76,8 @@ fields = ("observations", "actions", "next_observations", "rewards", "terminatio
           "initial_observations", "source")
 nbytes = sum(getattr(part, k).nbytes for part in (expert, imperfect) for k in fields)
 env = gym.make("HalfCheetah-v5")
+# warm-up on D^E alone: torch's and the env's one-time allocations are not data
+algo("MlpPolicy", env, expert, expert, policy_kwargs={"net_arch": [32]}, batch_size=64, seed=0).learn(5)
 before = peak = rss()
 done = False
 
@@ -111,6 +113,14 @@ def write_dataset(episodes: int, steps: int) -> None:
     write("bench/cheetah/synthetic-v0", buffers, "HalfCheetah-v5", ref_min_score=0.0, ref_max_score=1.0)
 
 
+def run_child(code: str, *args: str) -> str:
+    """stdout of ``python -c code args``; its stderr in the error when it fails."""
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"benchmark child failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return done.stdout
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--episodes", type=int, default=1000)
@@ -125,12 +135,7 @@ def main() -> None:
         write_seconds = time.perf_counter() - start
         runs = [json.loads(subprocess.run([sys.executable, "-c", CHILD], check=True, capture_output=True, text=True).stdout)
                 for _ in range(2)]  # fmt: skip
-        training = {
-            algo: json.loads(
-                subprocess.run([sys.executable, "-c", TRAIN_CHILD, algo], check=True, capture_output=True, text=True).stdout
-            )
-            for algo in ("BC", "DemoDICE")
-        }
+        training = {algo: json.loads(run_child(TRAIN_CHILD, algo)) for algo in ("BC", "DemoDICE")}
     first, cached = runs
     result = {
         "transitions": first["transitions"],
