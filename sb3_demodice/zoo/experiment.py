@@ -193,12 +193,6 @@ class OfflineExperimentManager(ExperimentManager):
         super().__init__(*args, **kwargs)
         self._claim_save_path(kwargs.get("uuid_str", ""))
 
-    def learn(self, model: Any) -> None:
-        if OfflineExperimentManager.deferred is not None:
-            OfflineExperimentManager.deferred.append((self, model))
-            return
-        super().learn(model)
-
     def save_trained_model(self, model: Any) -> None:
         if OfflineExperimentManager.deferred is None:  # a deferred run is saved by train_batched after training
             super().save_trained_model(model)
@@ -269,7 +263,11 @@ class OfflineExperimentManager(ExperimentManager):
                 callback.callback.parent = callback
 
     def learn(self, model: Any) -> None:
-        """rl_zoo3's ``learn``, except that a model given with ``-i`` continues its step count (and random stream)."""
+        """rl_zoo3's ``learn``, except that a model given with ``-i`` continues its step count (and random stream),
+        and that while :func:`train_batched` sets runs up the model is handed over instead of trained."""
+        if OfflineExperimentManager.deferred is not None:
+            OfflineExperimentManager.deferred.append((self, model))
+            return None
         if not self.continue_training:
             return super().learn(model)
         kwargs: dict[str, Any] = {"reset_num_timesteps": False, "callback": self.callbacks}
