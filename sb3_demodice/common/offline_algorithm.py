@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import io
 import sys
 import time
 from collections import defaultdict
@@ -24,7 +25,14 @@ from sb3_demodice.common.buffers import TransitionBuffer
 from sb3_demodice.common.model_files import check_model_zip
 from sb3_demodice.common.policies import OfflinePolicy
 from sb3_demodice.data.loader import DataSource, load_transitions
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, DataError, Transitions
+from sb3_demodice.data.transitions import (
+    SOURCE_EXPERT,
+    SOURCE_UNKNOWN,
+    DataError,
+    Transitions,
+    observation_statistics,
+)
+from sb3_demodice.safe_load import save_whole
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -47,6 +55,14 @@ def check_observation_space(space: spaces.Space) -> None:
 
 class NonFiniteError(RuntimeError):
     """A loss or a parameter became NaN or inf; the parameters were restored to the last finite state."""
+
+
+def _load_role(role: str, data: DataSource, source: int) -> Transitions:
+    """:func:`load_transitions`, its errors naming the role (``expert_data``, ``imperfect_data``)."""
+    try:
+        return load_transitions(data, source=source)
+    except DataError as err:
+        raise DataError(f"{role}: {err}") from None
 
 
 class OfflineAlgorithm(BaseAlgorithm):
@@ -157,12 +173,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         observation_space, action_space = self._check_spaces()
         if self.expert_data is None or self.imperfect_data is None:
             raise ValueError(f"{type(self).__name__} needs expert_data and imperfect_data (Minari ids, arrays, ...).")
-        expert = load_transitions(self.expert_data, source=SOURCE_EXPERT)
+        expert = _load_role("expert_data", self.expert_data, SOURCE_EXPERT)
         unlabelled = expert.source == SOURCE_UNKNOWN
         if unlabelled.any():  # a new container: a caller's own Transitions keep their labels
             expert = replace(expert, source=np.where(unlabelled, SOURCE_EXPERT, expert.source))
         self.expert_data = expert
-        self.imperfect_data = load_transitions(self.imperfect_data, source=SOURCE_UNKNOWN)
+        self.imperfect_data = _load_role("imperfect_data", self.imperfect_data, SOURCE_UNKNOWN)
         obs_dim = int(np.prod(observation_space.shape))
         act_dim = int(np.prod(action_space.shape))
         low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
@@ -195,15 +211,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         if self.normalize_observations is None:
             return None, None
         expert, imperfect = self._loaded_data()
-        data = {"imperfect": imperfect, "expert": expert}.get(self.normalize_observations)
-        obs = self.union_data.observations if data is None else data.observations
-        return obs.mean(axis=0), obs.std(axis=0)
+        parts = {"imperfect": [imperfect], "expert": [expert], "union": [expert, imperfect]}[self.normalize_observations]
+        return observation_statistics([part.observations for part in parts])
 
     def _prepare_buffers(self) -> None:
         """Move expert and union transitions to the device once, in network layout."""
         expert, _ = self._loaded_data()
-        self.expert_buffer = TransitionBuffer(self.policy.network_layout(expert), self.device, self.rng)
-        self.union_buffer = TransitionBuffer(self.policy.network_layout(self.union_data), self.device, self.rng)
+        self.expert_buffer = TransitionBuffer(expert, self.device, self.rng, self.policy)
+        self.union_buffer = TransitionBuffer(self.union_data, self.device, self.rng, self.policy)
 
     # ------------------------------------------------------------------ model
 
@@ -215,6 +230,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.rng.seed()
         else:
             self.rng.manual_seed(self.seed)
+        self._rng_state = self.rng.get_state()
         self._check_spaces()
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, absorbing=self.absorbing, **self.policy_kwargs
@@ -265,7 +281,24 @@ class OfflineAlgorithm(BaseAlgorithm):
             self.logger.record(f"train/{name}_learning_rate", lr)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", *(f"{name}_optimizer" for name in self.optimizer_names)], []
+        # the training stream's state, so a loaded model continues it exactly (``load`` puts it back into ``rng``)
+        return ["policy", *(f"{name}_optimizer" for name in self.optimizer_names)], ["_rng_state"]
+
+    def save(
+        self, path: str | Path | io.BufferedIOBase, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None
+    ) -> None:
+        """SB3's ``save``, written whole (temporary file, then ``os.replace``) and never with non-finite parameters.
+
+        The file also holds the state of :attr:`rng`, so ``learn`` after ``load`` continues the run exactly.
+
+        :raises NonFiniteError: a parameter is NaN or inf (during ``learn``, the parameters are restored first)
+        """
+        if not self._parameters_finite():
+            if getattr(self, "_last_good_state", None) is not None:
+                self._raise_non_finite(f"a policy parameter at a save at step {self.num_timesteps}")
+            raise NonFiniteError(f"{type(self).__name__}: a policy parameter is NaN or inf; not saved to {path}.")
+        self._rng_state = self.rng.get_state()
+        save_whole(lambda target: BaseAlgorithm.save(self, target, exclude, include), path)
 
     def _excluded_save_params(self) -> list[str]:
         # Datasets are never pickled into a model: pass them again to load() to continue training.
@@ -276,6 +309,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             "expert_buffer",
             "union_buffer",
             "rng",
+            "_rng_state",
             "_log_values",
             "_last_good_state",
         ]
@@ -298,10 +332,12 @@ class OfflineAlgorithm(BaseAlgorithm):
             path = check_model_zip(path)
         if isinstance(env, str):
             env = maybe_make_env(env, verbose=0)
-        return super().load(  # type: ignore[return-value]
+        model = super().load(
             path, env, device, custom_objects, print_system_info, force_reset,
             expert_data=expert_data, imperfect_data=imperfect_data, **kwargs,
         )  # fmt: skip
+        model.rng.set_state(model._rng_state.cpu())
+        return model  # type: ignore[return-value]
 
     # ------------------------------------------------------------------ training
 
@@ -315,11 +351,17 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _snapshot(self) -> dict[str, Any]:
         names, _ = self._get_torch_save_params()
-        return {name: copy.deepcopy(getattr(self, name).state_dict()) for name in names}
+        return {**{name: copy.deepcopy(getattr(self, name).state_dict()) for name in names}, "rng": self.rng.get_state()}
 
     def _restore(self, state: dict[str, Any]) -> None:
         for name, value in state.items():
-            getattr(self, name).load_state_dict(value)
+            if name == "rng":
+                self.rng.set_state(value)
+            else:
+                getattr(self, name).load_state_dict(value)
+
+    def _parameters_finite(self) -> bool:
+        return bool(th.stack([p.isfinite().all() for p in self.policy.parameters()]).all())
 
     def _dump_logs(self) -> None:  # type: ignore[override]
         """Average recorded values (one device transfer), stop on non-finite values, write the logger."""
@@ -327,7 +369,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         if keys:
             stacked = [th.stack(self._log_values[k]).float() for k in keys]
             means = th.stack([s.mean() for s in stacked]).cpu().tolist()
-            params_finite = bool(th.stack([p.isfinite().all() for p in self.policy.parameters()]).all())
+            params_finite = self._parameters_finite()
             for key, values, mean in zip(keys, stacked, means, strict=True):
                 if not np.isfinite(mean):
                     first_bad = int(th.nonzero(~values.isfinite())[0, 0]) if not values.isfinite().all() else 0
@@ -345,11 +387,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.logger.dump(step=self.num_timesteps)
 
     def _raise_non_finite(self, what: str) -> None:
+        """Restore the last finite state, its step count included, and raise :class:`NonFiniteError`."""
         self._restore(self._last_good_state)
+        self._n_updates -= self.num_timesteps - self._last_good_step
+        self.num_timesteps = self._last_good_step
         raise NonFiniteError(
-            f"{type(self).__name__}: non-finite value in {what}. Parameters and optimizers were restored to their last "
-            f"finite state (step {self._last_good_step}); saved checkpoints are untouched. Lower the learning rates or "
-            "raise the gradient penalties."
+            f"{type(self).__name__}: non-finite value in {what}. Parameters, optimizers and num_timesteps were restored "
+            f"to their last finite state (step {self._last_good_step}); no save ever holds non-finite parameters. Lower "
+            "the learning rates or raise the gradient penalties."
         )
 
     def learn(

@@ -23,7 +23,16 @@ from sb3_demodice.data.rollouts import (
     rollout_batched,
     scripted_policy,
 )
-from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, stored_returns, write_dataset
+from sb3_demodice.data.storage import (
+    check_env,
+    check_namespace,
+    check_writable,
+    dataset_exists,
+    dataset_id,
+    datasets_root,
+    stored_returns,
+    write_dataset,
+)
 from sb3_demodice.data.transitions import DataError
 
 if TYPE_CHECKING:
@@ -274,6 +283,8 @@ def collect(
     import minari
 
     check_env(env_id)
+    check_namespace(namespace)
+    check_writable(datasets_root(), "the Minari datasets folder (MINARI_DATASETS_PATH)")
     if expert_actions not in EXPERT_ACTIONS:
         raise DataError(f"Unknown expert_actions '{expert_actions}': use one of {', '.join(map(repr, EXPERT_ACTIONS))}.")
     defaults = ENV_DEFAULTS.get(env_id, EnvDefaults())
@@ -298,6 +309,8 @@ def collect(
         return report
 
     run_dir = Path(work_dir or Path("logs") / "experts" / f"{env_id}_{algo}_seed{seed}").resolve()
+    if algo != "scripted" and expert_model is None:
+        check_writable(run_dir, "the expert's work dir (--work-dir)")
     policies, trained = _expert(
         env_id, algo, expert_model, steps, run_dir, seed, hyperparams, progress_bar, trust_expert_model
     )

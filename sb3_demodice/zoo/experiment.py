@@ -193,12 +193,6 @@ class OfflineExperimentManager(ExperimentManager):
         super().__init__(*args, **kwargs)
         self._claim_save_path(kwargs.get("uuid_str", ""))
 
-    def learn(self, model: Any) -> None:
-        if OfflineExperimentManager.deferred is not None:
-            OfflineExperimentManager.deferred.append((self, model))
-            return
-        super().learn(model)
-
     def save_trained_model(self, model: Any) -> None:
         if OfflineExperimentManager.deferred is None:  # a deferred run is saved by train_batched after training
             super().save_trained_model(model)
@@ -267,6 +261,26 @@ class OfflineExperimentManager(ExperimentManager):
             if isinstance(callback, EvalCallback):
                 callback.callback = NormalizedScoreCallback(self.normalize_returns, verbose=self.verbose)
                 callback.callback.parent = callback
+
+    def learn(self, model: Any) -> None:
+        """rl_zoo3's ``learn``, except that a model given with ``-i`` continues its step count (and random stream),
+        and that while :func:`train_batched` sets runs up the model is handed over instead of trained."""
+        if OfflineExperimentManager.deferred is not None:
+            OfflineExperimentManager.deferred.append((self, model))
+            return None
+        if not self.continue_training:
+            return super().learn(model)
+        kwargs: dict[str, Any] = {"reset_num_timesteps": False, "callback": self.callbacks}
+        if self.log_interval > -1:
+            kwargs["log_interval"] = self.log_interval
+        try:
+            model.learn(self.n_timesteps, **kwargs)
+        except KeyboardInterrupt:  # rl_zoo3 saves the model of an interrupted run
+            pass
+        finally:
+            if self.callbacks:
+                self.callbacks[0].on_training_end()
+            model.env.close()
 
     def hyperparameters_optimization(self) -> None:
         if self.storage is not None and not self.storage.endswith(".log"):
