@@ -21,7 +21,7 @@ import importlib.metadata
 import json
 import os
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -316,7 +316,7 @@ def run_sweep(
         failed and writes no JSON, the others of its group go on
     """
     if batched:
-        return _run_batched(sweep, backend, workers, address)
+        return _run_batched(sweep, backend, workers, address, max_retries)
     require("zoo", "rl_zoo3")
     sweep.log_folder = sweep.log_folder.resolve()  # workers may run elsewhere than the driver's folder
     todo = sweep.pending()
@@ -338,7 +338,7 @@ def run_sweep(
     return written
 
 
-def _run_batched(sweep: Sweep, backend: str, workers: int, address: str | None) -> list[Path]:
+def _run_batched(sweep: Sweep, backend: str, workers: int, address: str | None, max_retries: int) -> list[Path]:
     require("zoo", "rl_zoo3")
     sweep.log_folder = sweep.log_folder.resolve()
     todo = sweep.pending()
@@ -357,22 +357,17 @@ def _run_batched(sweep: Sweep, backend: str, workers: int, address: str | None) 
     if not groups:
         return written
     if backend == "ray":
-        ray = require("ray", "ray")
-        started = not ray.is_initialized()
-        if started:
-            ray.init(
-                address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False,
-                runtime_env=ray_runtime_env(),
-            )  # fmt: skip
-        try:
-            remote = ray.remote(num_cpus=1)(run_group)
-            pending = [remote.remote(group, str(sweep.log_folder), sweep.last_k) for group in groups]
+        with _ray_cluster(address, workers) as ray:
+            remote = ray.remote(run_group)
+            pending = [
+                remote.options(
+                    num_cpus=1, num_gpus=1 if group[0].device.startswith("cuda") else 0, max_retries=max_retries
+                ).remote(group, str(sweep.log_folder), sweep.last_k)
+                for group in groups
+            ]
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 report(ray.get(done[0]))
-        finally:
-            if started:
-                ray.shutdown()
         return written
     if backend != "local":
         raise ValueError(f"Unknown backend '{backend}': use 'local' or 'ray'.")
@@ -452,15 +447,7 @@ def _run_ray(
     run: Any = None,
 ) -> list[Path]:  # fmt: skip
     """One Ray task per run; ``run`` replaces :func:`run_one` (tests make it fail on purpose)."""
-    ray = require("ray", "ray")
-    started = not ray.is_initialized()
-    if started:
-        ray.init(
-            address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False,
-            runtime_env=ray_runtime_env(),
-        )  # fmt: skip
-    try:
-        _check_ray_datasets(ray)
+    with _ray_cluster(address, workers) as ray:
         remote = ray.remote(run or run_one)
         tasks = {
             remote.options(
@@ -477,9 +464,25 @@ def _run_ray(
             except ray.exceptions.RayError as error:  # this run failed for good: report it, keep the others going
                 failed.append(tasks[done].name)
                 print(f"failed: {tasks[done].name} ({progress.step()}): {error}", flush=True)
-        if failed:
-            raise RuntimeError(f"{len(failed)} of {len(todo)} runs failed (the others are written): {failed}")
-        return written
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(todo)} runs failed (the others are written): {failed}")
+    return written
+
+
+@contextlib.contextmanager
+def _ray_cluster(address: str | None, workers: int) -> Iterator[Any]:
+    """Ray, connected (a local instance of ``workers`` CPUs without ``address``) with the driver's data paths in the
+    workers' environment and every node checked for the datasets; shut down after if this call started it."""
+    ray = require("ray", "ray")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(
+            address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False,
+            runtime_env=ray_runtime_env(),
+        )  # fmt: skip
+    try:
+        _check_ray_datasets(ray)
+        yield ray
     finally:
         if started:
             ray.shutdown()
