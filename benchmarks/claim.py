@@ -202,7 +202,8 @@ def write_outputs(results_dir: Path) -> None:
     results = load_results([results_dir])
     for result in results:
         result["label"] = variant_label(result.get("label", result["algo"]), result["env"])
-    text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in ("M3", "M1"))
+    tasks = [task for task in ("M3", "M1") if any(result["task"] == task for result in results)]
+    text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in tasks)
     note = (
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
         "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
