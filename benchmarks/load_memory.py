@@ -24,50 +24,60 @@ from pathlib import Path
 
 import numpy as np
 
-CHILD = """
-import json, os, threading, time
-from sb3_demodice.data.minari import load_minari_dataset, minari_transitions
+#: Both child scripts start with this: the process's RSS, and its peak while a call runs (sampled every 2 ms).
+WATCH = """
+import os, threading, time
 
 def rss():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
+def peak_during(fn):
+    peak, done = [rss()], []
+
+    def watch():
+        while not done:
+            peak[0] = max(peak[0], rss())
+            time.sleep(0.002)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        result = fn()
+    finally:
+        done.append(True)
+        watcher.join()
+    return result, max(peak[0], rss())
+"""
+
+CHILD = (
+    WATCH
+    + """
+import json
+from sb3_demodice.data.minari import load_minari_dataset, minari_transitions
+
 dataset = load_minari_dataset("bench/cheetah/synthetic-v0")
-before = peak = rss()
-done = False
-
-def watch():
-    global peak
-    while not done:
-        peak = max(peak, rss())
-        time.sleep(0.002)
-
-watcher = threading.Thread(target=watch)
-watcher.start()
+before = rss()
 start = time.perf_counter()
-data = minari_transitions(dataset)
+data, peak = peak_during(lambda: minari_transitions(dataset))
 seconds = time.perf_counter() - start
-done = True
-watcher.join()
-peak = max(peak, rss())
 nbytes = sum(getattr(data, k).nbytes for k in ("observations", "actions", "next_observations", "rewards", "terminations",
                                               "truncations", "episode_ids", "initial_observations", "source"))
 growth = peak - before
 print(json.dumps({"transitions": len(data), "seconds": seconds, "rss_growth_bytes": growth, "array_bytes": nbytes}))
 """
+)
 
 
-TRAIN_CHILD = """
-import json, os, sys, threading, time
+TRAIN_CHILD = (
+    WATCH
+    + """
+import json, sys
 import gymnasium as gym
 import torch as th
 th.set_num_threads(1)
 from sb3_demodice import BC, DemoDICE
 from sb3_demodice.data.minari import minari_transitions
-
-def rss():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 algo = {"BC": BC, "DemoDICE": DemoDICE}[sys.argv[1]]
 imperfect = minari_transitions("bench/cheetah/synthetic-v0")
@@ -78,24 +88,14 @@ nbytes = sum(getattr(part, k).nbytes for part in (expert, imperfect) for k in fi
 env = gym.make("HalfCheetah-v5")
 # warm-up on D^E alone: torch's and the env's one-time allocations are not data
 algo("MlpPolicy", env, expert, expert, policy_kwargs={"net_arch": [32]}, batch_size=64, seed=0).learn(5)
-before = peak = rss()
-done = False
-
-def watch():
-    global peak
-    while not done:
-        peak = max(peak, rss())
-        time.sleep(0.002)
-
-watcher = threading.Thread(target=watch)
-watcher.start()
-model = algo("MlpPolicy", env, expert, imperfect, policy_kwargs={"net_arch": [32]}, batch_size=64, seed=0).learn(5)
-done = True
-watcher.join()
-peak = max(peak, rss())
+before = rss()
+model, peak = peak_during(
+    lambda: algo("MlpPolicy", env, expert, imperfect, policy_kwargs={"net_arch": [32]}, batch_size=64, seed=0).learn(5)
+)
 print(json.dumps({"peak_over_arrays": (peak - before) / nbytes, "steady_over_arrays": (rss() - before) / nbytes,
                   "array_mb": nbytes / 2**20}))
 """
+)
 
 
 def write_dataset(episodes: int, steps: int) -> None:
