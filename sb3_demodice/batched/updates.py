@@ -212,14 +212,15 @@ def member_buffers(models: Sequence[OfflineAlgorithm]) -> tuple[MemberBuffers, M
         initial_sizes = [len(b.initial_observations) for b in buffers]
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int).tolist()
         initial_starts = np.concatenate([[0], np.cumsum(initial_sizes)[:-1]]).astype(int).tolist()
-        cat = (
-            (lambda name: getattr(buffers[0], name))
-            if len(buffers) == 1
-            else (lambda name: th.cat([getattr(b, name) for b in buffers]))
-        )
+        rows = [b.all_rows() for b in buffers]  # one network-layout pass per buffer for all fields
+
+        def cat(parts: list[th.Tensor]) -> th.Tensor:
+            return parts[0] if len(parts) == 1 else th.cat(parts)
+
         return MemberBuffers(
-            cat("observations"), cat("actions"), cat("next_observations"), cat("terminations"), cat("source"),
-            cat("initial_observations"), [starts[j] for j in slot], [sizes[j] for j in slot],
+            cat([r.observations for r in rows]), cat([r.actions for r in rows]), cat([r.next_observations for r in rows]),
+            cat([r.terminations for r in rows]), cat([r.source for r in rows]),
+            cat([b.initial_observations for b in buffers]), [starts[j] for j in slot], [sizes[j] for j in slot],
             [initial_starts[j] for j in slot], [initial_sizes[j] for j in slot],
         )  # fmt: skip
 

@@ -119,25 +119,29 @@ class TransitionBuffer:
         """(size,) bool: which rows' observation is the absorbing state."""
         return th.arange(self.size, device=self.device) >= self.n_real
 
+    def all_rows(self) -> TransitionBatch:
+        """Every row in network layout, (size, ...) each: a full copy, built once per call (not for training steps)."""
+        return self.rows(th.arange(self.size, device=self.device))
+
     @property
     def observations(self) -> th.Tensor:
-        """Every row's network observation (size, D), computed on access (a full copy: for inspection, not training)."""
-        return self.rows(th.arange(self.size, device=self.device)).observations
+        """Every row's network observation (size, D), computed on access (see :meth:`all_rows`)."""
+        return self.all_rows().observations
 
     @property
     def next_observations(self) -> th.Tensor:
         """Every row's next network observation (size, D), computed on access."""
-        return self.rows(th.arange(self.size, device=self.device)).next_observations
+        return self.all_rows().next_observations
 
     @property
     def terminations(self) -> th.Tensor:
         """(size,) float 0/1, computed on access."""
-        return self.rows(th.arange(self.size, device=self.device)).terminations
+        return self.all_rows().terminations
 
     @property
     def source(self) -> th.Tensor:
         """(size,) int8 source labels, computed on access."""
-        return self.rows(th.arange(self.size, device=self.device)).source
+        return self.all_rows().source
 
     def sample(self, batch_size: int) -> TransitionBatch:
         """Draw ``batch_size`` transitions uniformly with replacement."""
