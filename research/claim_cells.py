@@ -61,6 +61,14 @@ class OneByOne:
             model.learn(total_timesteps, **kwargs)
 
 
+def advance(runs: BatchedRuns | OneByOne, steps: int) -> bool:
+    """Continue every member by up to ``steps`` gradient steps; False when none moved (the algorithm's own end, e.g.
+    BCND after its M iterations), so a caller looping to a budget stops instead of evaluating the same step again."""
+    before = runs.models[0].num_timesteps
+    runs.learn(steps, reset_num_timesteps=False, log_interval=0)
+    return runs.models[0].num_timesteps > before
+
+
 def config(algo: str, env: str) -> dict[str, Any]:
     """The env's entry of zoo_configs/<algo>.yml as constructor arguments, at [64, 64]."""
     conf = yaml.safe_load((Path("zoo_configs") / f"{algo}.yml").read_text())
@@ -195,7 +203,9 @@ def main() -> None:
     start = time.perf_counter() - seconds
     ref = dataset_id(a.env, "expert")
     while runs.models[0].num_timesteps < a.steps:
-        runs.learn(a.eval, reset_num_timesteps=False, log_interval=0)
+        if not advance(runs, a.eval):
+            print(f"{a.env} {a.task} {algo}: training ends at step {runs.models[0].num_timesteps} (its own end)", flush=True)
+            break
         for i, model in enumerate(runs.models):
             venv = make_vec_env(a.env, n_envs=1, seed=1000 + specs[i].seed)
             episode_returns, _ = evaluate_policy(

@@ -73,3 +73,18 @@ def test_continued_members_are_the_uninterrupted_run(tmp_path: Path, monkeypatch
         claim_cells.start_members(
             claim_cells.DemoDICE, "Pendulum-v1", specs, other, expert, imperfect, record, tmp_path / "out", checkpoints
         )
+
+
+def test_advance_stops_at_the_algorithms_own_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    expert, imperfect = data(tmp_path, monkeypatch)
+    # BCND stops after M iterations of K * L steps: here 1 * 2 * 5 = 10
+    model = claim_cells.BCND(
+        "MlpPolicy", "Pendulum-v1", expert, imperfect, n_policies=2, n_iterations=1, policy_steps=5, batch_size=16, seed=0
+    )
+    runs = claim_cells.OneByOne([model])
+    with pytest.warns(UserWarning, match="BCND stops"):
+        assert claim_cells.advance(runs, 8) and claim_cells.advance(runs, 8)
+    assert model.num_timesteps == 10
+    with pytest.warns(UserWarning, match="BCND stops"):
+        assert not claim_cells.advance(runs, 8)
+    assert model.num_timesteps == 10
