@@ -9,13 +9,14 @@ import gymnasium as gym
 import minari
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3 import SAC
 
 from sb3_demodice.cli import main
 from sb3_demodice.data.collect import REFERENCE_RETURNS, check_expert, collect, expert_gate, reference_return
 from sb3_demodice.data.experts import RecordedEpisode, TransitionRecorder, save_checkpoint, train_expert
 from sb3_demodice.data.minari import minari_transitions
-from sb3_demodice.data.rollouts import episode_returns, rollout_batched, rollout_episodes, scripted_policy
+from sb3_demodice.data.rollouts import episode_returns, model_policy, rollout_batched, rollout_episodes, scripted_policy
 from sb3_demodice.data.scripted import pendulum_swing_up
 from sb3_demodice.data.storage import check_env, dataset_exists, dataset_id, datasets_root, env_name, write_dataset
 from sb3_demodice.data.transitions import DataError
@@ -70,6 +71,23 @@ def test_rollout_batched_is_rollout_episodes_in_parallel() -> None:
     for a, b in zip(batched, single, strict=True):
         assert a.seed == b.seed and len(a.observations) == len(a.actions) + 1 == 201
         np.testing.assert_allclose(a.observations, b.observations, rtol=1e-5)
+
+
+def test_rollout_batched_sampled_actions_depend_on_the_seed_alone() -> None:
+    """SB3's sampled actions draw from torch's global generator: the same rollout after other draws (an expert just
+    trained, or loaded) records the same actions, and the caller's generator goes on as if nothing ran."""
+    model = SAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0)
+    sampled = model_policy(model, deterministic=False)
+    first = rollout_batched("Pendulum-v1", sampled, 2, seed=3, n_envs=2)
+    th.manual_seed(123)
+    expected_next = th.rand(4)
+    th.manual_seed(123)
+    again = rollout_batched("Pendulum-v1", sampled, 2, seed=3, n_envs=2)
+    np.testing.assert_array_equal(th.rand(4).numpy(), expected_next.numpy())
+    other = rollout_batched("Pendulum-v1", sampled, 2, seed=4, n_envs=2)
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a.actions, b.actions)
+    assert not np.allclose(first[0].actions[:5], other[0].actions[:5])
 
 
 def test_collect_scripted_reuses_and_force_replaces() -> None:

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_demodice.data.scripted import lunar_lander_heuristic, pendulum_swing_up
@@ -60,9 +61,21 @@ def rollout_batched(
 ) -> list[EpisodeBuffer]:
     """Like :func:`rollout_episodes`, with ``n_envs`` envs stepping together (batched policy).
 
-    Episode ``i`` is reset with seed ``seed + i`` and stored at position ``i`` whichever env ran it.
+    Episode ``i`` is reset with seed ``seed + i`` and stored at position ``i`` whichever env ran it. A stochastic
+    policy's draws from torch's global generator (SB3's ``predict(deterministic=False)``) start from ``seed`` too, and
+    the caller's generator state is restored after: the episodes depend on ``seed`` alone, not on what ran before
+    (an expert trained in the same call or loaded from its work dir records the same sampled actions).
     ``progress``: a label for a progress bar of finished episodes (and steps), or None for none.
     """
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        return _rollout_batched(env_id, policy, n_episodes, seed, n_envs, progress)
+
+
+def _rollout_batched(
+    env_id: str, policy: BatchPolicyFn | None, n_episodes: int, seed: int, n_envs: int, progress: str | None
+) -> list[EpisodeBuffer]:
+    """:func:`rollout_batched`'s episodes, drawing from torch's generator as it stands."""
     from minari.data_collector import EpisodeBuffer
     from tqdm import tqdm
 
