@@ -43,7 +43,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-import yaml
 from stable_baselines3.common.distributions import TanhBijector
 
 from research.absorbing_probe import grid_kwargs, mean_return, steps_in_episode, union_weights
@@ -52,6 +51,7 @@ from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.data.transitions import SOURCE_EXPERT, Transitions
 from sb3_demodice.files import write_text_whole
 from sb3_demodice.zoo import experiment as zoo
+from sb3_demodice.zoo.sweep import override_value
 
 RESULTS = Path(__file__).parent / "results" / "weights_probe.json"
 STEPS_IN_EPISODE = (0, 1, 2, 5, 20, 100)
@@ -134,7 +134,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     entry = grid_kwargs(args.env)
-    overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
+    overrides = {key: override_value(value) for key, value in (item.split("=", 1) for item in args.set)}
     expert, imperfect = make_task(args.task, args.env, seed=args.seed, n_expert=args.n_expert)
     reference = zoo.score_reference(args.env, {"task": args.task})
     rows: list[dict[str, Any]] = []

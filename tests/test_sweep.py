@@ -61,6 +61,13 @@ def test_algorithm_entry_overrides() -> None:
         _ = RunSpec("bc@beta", "Pendulum-v1", "M3", 0).overrides
 
 
+def test_override_in_exponent_form_is_a_float() -> None:
+    # YAML 1.1 reads 3e-05 (how Python writes 3.0e-5) as a string, which SB3 refuses as a learning rate
+    spec = RunSpec("demodice@learning_rate=3e-05@n_timesteps=1e6@gamma=0.999@device=cpu", "Pendulum-v1", "M3", 0)
+    assert spec.overrides == {"learning_rate": 3e-05, "n_timesteps": 1e6, "gamma": 0.999, "device": "cpu"}
+    assert isinstance(spec.overrides["learning_rate"], float)
+
+
 def test_finished_runs_are_skipped_unless_their_spec_changed(tmp_path: Path) -> None:
     runs = grid(["bc", "demodice"], ["Pendulum-v1"], ["M1", "M3"], [0, 1], n_timesteps=100)
     sweep = Sweep(runs, tmp_path)

@@ -20,6 +20,7 @@ import contextlib
 import importlib.metadata
 import json
 import os
+import re
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -77,11 +78,12 @@ class RunSpec:
 
     @property
     def overrides(self) -> dict[str, Any]:
-        """The ``@key=value`` overrides, values parsed as YAML (``0.25`` -> float)."""
+        """The ``@key=value`` overrides, values parsed as YAML (``0.25`` -> float; ``3e-05``, a string to YAML 1.1,
+        -> float, as Python writes small floats)."""
         pairs = [item.split("=", 1) for item in self.algo.split("@")[1:]]
         if any(len(pair) != 2 for pair in pairs):
             raise ValueError(f"Bad algorithm entry '{self.algo}': write name@key=value, e.g. bc@beta=0.25.")
-        return {key: yaml.safe_load(value) for key, value in pairs}
+        return {key: override_value(value) for key, value in pairs}
 
     @property
     def name(self) -> str:
@@ -159,6 +161,15 @@ class Sweep:
             stored["run_dir"] = str(run_dir.relative_to(self.log_folder))
         write_text_whole(path, json.dumps(stored, indent=1, default=str))
         return path
+
+
+#: A number in exponent form without a dot (``3e-05``, ``1e6``): YAML 1.1 reads it as a string.
+_EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def override_value(text: str) -> Any:
+    """One ``@key=value`` value: YAML, except that a number in exponent form is a float however it is written."""
+    return float(text) if _EXPONENT_NUMBER.fullmatch(text.strip()) else yaml.safe_load(text)
 
 
 def parse_seeds(text: str) -> list[int]:
