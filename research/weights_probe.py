@@ -21,6 +21,8 @@ figures):
   union that hold 90% of the weight. Eq. 20 clones whatever the weight sits on: if it sits on D^E's one episode,
   DemoDICE learns what BC(beta=1) does, however many expert episodes D^I holds;
 - ``weight_share_t{t}``: the share of all the weight held by the rows at step t (of the real rows, as above);
+  ``weight_share_first10``: the same for the rows of the first 10 steps together (1% of the rows of 1000-step
+  episodes: the push-off from rest on HalfCheetah-v5), ``non_expert_share_first10`` the non-expert rows' part of it;
 - ``batch_non_expert_share`` and ``batch_non_expert_rows``: what the actor sees, per training batch: over 200
   batches of ``batch_size`` union rows drawn as training draws them, the mean share of Eq. 20's weight (normalised
   within the batch) held by non-expert rows, and their mean share of the rows; ``reward_gap``: the expert rows' mean
@@ -56,6 +58,8 @@ from sb3_demodice.zoo.sweep import override_value
 RESULTS = Path(__file__).parent / "results" / "weights_probe.json"
 STEPS_IN_EPISODE = (0, 1, 2, 5, 20, 100)
 MAX_ROWS = 200_000
+#: The first steps of an episode whose weight is reported together (the push-off from rest).
+FIRST_STEPS = 10
 
 
 def mean_pull(model: DemoDICE, rows: th.Tensor, weights: np.ndarray) -> np.ndarray:
@@ -91,6 +95,9 @@ def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, 
                 adv_gap = float(step_adv[live_expert].mean() - step_adv[live_other].mean())
                 reward_gap = float(step_reward[live_expert].mean() - step_reward[live_other].mean())
                 out[f"reward_gap_t{t}"], out[f"nu_gap_t{t}"] = reward_gap, adv_gap - reward_gap
+    push_off = steps < FIRST_STEPS
+    out["weight_share_first10"] = float(weights[push_off].sum() / weights.sum())
+    out["non_expert_share_first10"] = float(weights[push_off & ~expert].sum() / weights[push_off].sum())
     out["reward_gap"] = float(reward[:n_real][expert].mean() - reward[:n_real][~expert].mean())
     draw = th.Generator().manual_seed(1)
     batches = th.randint(len(all_weights), (200, model.batch_size), generator=draw).numpy()
