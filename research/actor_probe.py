@@ -28,7 +28,9 @@ BC on the expert rows of D^U's first 50 steps of each episode only (labels a Dem
 diagnostic, not a method), and the deterministic figures again, as ``refit_returns``, ``refit_expert_mse_t*`` and
 ``refit_from_expert_reward_per_step``; ``--refit-rows later`` does the same steps on the expert rows from step 50 on
 instead (more BC on expert labels, without the start), as ``control_*``, and ``--refit-rows expert-data`` on D^E's
-own first 50 rows (what a user has: one episode's start), as ``de_refit_*``.
+own first 50 rows (what a user has: one episode's start), as ``de_refit_*``, and ``--refit-rows start-weighted``
+on all of D^U's rows of the first 50 steps, drawn in proportion to Eq. 20's weights (no labels: the start given
+its share of the weight, with the method's own choice among its rows), as ``w_refit_*``.
 
     MINARI_DATASETS_PATH=... python -m research.actor_probe --env HalfCheetah-v5 --checkpoint A.zip --checkpoint B.zip
 """
@@ -45,7 +47,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from research.absorbing_probe import steps_in_episode
+from research.absorbing_probe import steps_in_episode, union_weights
 from sb3_demodice import DemoDICE
 from sb3_demodice.common.policies import MEAN_MAX
 from sb3_demodice.data.tasks import make_task
@@ -135,24 +137,34 @@ def from_expert_figures(model: DemoDICE, env_id: str) -> dict[str, Any]:
 
 
 #: ``--refit-rows``: the union's rows each refit trains on, and the prefix of its figures.
-REFITS = {"start": "refit", "later": "control", "expert-data": "de_refit"}
+REFITS = {"start": "refit", "later": "control", "expert-data": "de_refit", "start-weighted": "w_refit"}
 
 
 def refit(model: DemoDICE, steps: int, rows_kind: str, first: int = 50) -> None:
     """Plain BC of the actor, in place, on the expert rows among the first ``first`` steps of their episodes
-    (``start``), on those after them (``later``), or on D^E's first ``first`` rows (``expert-data``)."""
+    (``start``), on those after them (``later``), on D^E's first ``first`` rows (``expert-data``), or on all the
+    union's rows of the first ``first`` steps drawn in proportion to Eq. 20's weights (``start-weighted``)."""
     at_step = steps_in_episode(model.union_data.episode_ids)
     expert = model.union_data.source == SOURCE_EXPERT
     if rows_kind == "expert-data":  # the union holds D^E's rows first
         chosen = (np.arange(len(at_step)) < len(model.expert_data)) & (at_step < first)  # type: ignore[arg-type]
+    elif rows_kind == "start-weighted":
+        chosen = at_step < first
     else:
         chosen = expert & ((at_step < first) if rows_kind == "start" else (at_step >= first))
     rows = th.as_tensor(np.flatnonzero(chosen))
+    # the rows' draw probabilities: uniform, or Eq. 20's weights (the real rows' part of the buffer's)
+    probs = th.as_tensor(union_weights(model)[2][: len(at_step)][rows.numpy()]) if rows_kind == "start-weighted" else None
     actor = model.policy.actor
     optimizer = th.optim.Adam(actor.parameters(), lr=3e-4)
     generator = th.Generator().manual_seed(0)
     for _ in range(steps):
-        batch = model.union_buffer.rows(rows[th.randint(len(rows), (256,), generator=generator)])
+        drawn = (
+            th.randint(len(rows), (256,), generator=generator)
+            if probs is None
+            else th.multinomial(probs, 256, True, generator=generator)
+        )
+        batch = model.union_buffer.rows(rows[drawn])
         loss = -actor.log_prob(batch.observations, batch.actions).mean()
         optimizer.zero_grad()
         loss.backward()
