@@ -30,7 +30,9 @@ diagnostic, not a method), and the deterministic figures again, as ``refit_retur
 instead (more BC on expert labels, without the start), as ``control_*``, and ``--refit-rows expert-data`` on D^E's
 own first 50 rows (what a user has: one episode's start), as ``de_refit_*``, and ``--refit-rows start-weighted``
 on all of D^U's rows of the first 50 steps, drawn in proportion to Eq. 20's weights (no labels: the start given
-its share of the weight, with the method's own choice among its rows), as ``w_refit_*``.
+its share of the weight, with the method's own choice among its rows), as ``w_refit_*``, and ``--refit-rows
+mixed`` on batches half drawn from D^U by Eq. 20's weights, half from D^E (DemoDICE's actor step with a BC term on
+D^E beside it, no labels), as ``mix_refit_*``.
 
     MINARI_DATASETS_PATH=... python -m research.actor_probe --env HalfCheetah-v5 --checkpoint A.zip --checkpoint B.zip
 """
@@ -137,34 +139,42 @@ def from_expert_figures(model: DemoDICE, env_id: str) -> dict[str, Any]:
 
 
 #: ``--refit-rows``: the union's rows each refit trains on, and the prefix of its figures.
-REFITS = {"start": "refit", "later": "control", "expert-data": "de_refit", "start-weighted": "w_refit"}
+REFITS = {"start": "refit", "later": "control", "expert-data": "de_refit", "start-weighted": "w_refit", "mixed": "mix_refit"}
 
 
 def refit(model: DemoDICE, steps: int, rows_kind: str, first: int = 50) -> None:
     """Plain BC of the actor, in place, on the expert rows among the first ``first`` steps of their episodes
     (``start``), on those after them (``later``), on D^E's first ``first`` rows (``expert-data``), or on all the
-    union's rows of the first ``first`` steps drawn in proportion to Eq. 20's weights (``start-weighted``)."""
+    union's rows of the first ``first`` steps drawn in proportion to Eq. 20's weights (``start-weighted``); ``mixed``
+    draws half of each batch from all the union's rows by Eq. 20's weights (DemoDICE's own actor step) and half
+    uniformly from D^E (a BC(beta=1) term beside it)."""
     at_step = steps_in_episode(model.union_data.episode_ids)
     expert = model.union_data.source == SOURCE_EXPERT
     if rows_kind == "expert-data":  # the union holds D^E's rows first
         chosen = (np.arange(len(at_step)) < len(model.expert_data)) & (at_step < first)  # type: ignore[arg-type]
     elif rows_kind == "start-weighted":
         chosen = at_step < first
+    elif rows_kind == "mixed":
+        chosen = np.ones(len(at_step), dtype=bool)
     else:
         chosen = expert & ((at_step < first) if rows_kind == "start" else (at_step >= first))
     rows = th.as_tensor(np.flatnonzero(chosen))
     # the rows' draw probabilities: uniform, or Eq. 20's weights (the real rows' part of the buffer's)
-    probs = th.as_tensor(union_weights(model)[2][: len(at_step)][rows.numpy()]) if rows_kind == "start-weighted" else None
+    weighted = rows_kind in ("start-weighted", "mixed")
+    probs = th.as_tensor(union_weights(model)[2][: len(at_step)][rows.numpy()]) if weighted else None
+    n_expert_data = len(model.expert_data)  # type: ignore[arg-type]
     actor = model.policy.actor
     optimizer = th.optim.Adam(actor.parameters(), lr=3e-4)
     generator = th.Generator().manual_seed(0)
     for _ in range(steps):
         drawn = (
-            th.randint(len(rows), (256,), generator=generator)
+            rows[th.randint(len(rows), (256,), generator=generator)]
             if probs is None
-            else th.multinomial(probs, 256, True, generator=generator)
+            else rows[th.multinomial(probs, 256, True, generator=generator)]
         )
-        batch = model.union_buffer.rows(rows[drawn])
+        if rows_kind == "mixed":  # the union's first rows are D^E's
+            drawn = th.cat([drawn[:128], th.randint(n_expert_data, (128,), generator=generator)])
+        batch = model.union_buffer.rows(drawn)
         loss = -actor.log_prob(batch.observations, batch.actions).mean()
         optimizer.zero_grad()
         loss.backward()
