@@ -72,7 +72,7 @@ def data_figures(model: DemoDICE) -> dict[str, float]:
     at_step = steps_in_episode(model.union_data.episode_ids)[rows.numpy()]
     return {
         "expert_rows": len(rows),
-        "expert_mse": float((action - batch.actions).square().mean()),
+        "expert_mse": float(error.mean()),
         "expert_nll": float(nll.mean()),
         "expert_saturated": float((batch.actions.abs() > 0.99).float().mean()),
         "policy_saturated": float((action.abs() > 0.99).float().mean()),
@@ -150,8 +150,9 @@ def refit(model: DemoDICE, steps: int, rows_kind: str, first: int = 50) -> None:
     uniformly from D^E (a BC(beta=1) term beside it)."""
     at_step = steps_in_episode(model.union_data.episode_ids)
     expert = model.union_data.source == SOURCE_EXPERT
-    if rows_kind == "expert-data":  # the union holds D^E's rows first
-        chosen = (np.arange(len(at_step)) < len(model.expert_data)) & (at_step < first)  # type: ignore[arg-type]
+    n_expert_data = len(model.expert_data)  # type: ignore[arg-type]  # the union holds D^E's rows first
+    if rows_kind == "expert-data":
+        chosen = (np.arange(len(at_step)) < n_expert_data) & (at_step < first)
     elif rows_kind == "start-weighted":
         chosen = at_step < first
     elif rows_kind == "mixed":
@@ -162,7 +163,6 @@ def refit(model: DemoDICE, steps: int, rows_kind: str, first: int = 50) -> None:
     # the rows' draw probabilities: uniform, or Eq. 20's weights (the real rows' part of the buffer's)
     weighted = rows_kind in ("start-weighted", "mixed")
     probs = th.as_tensor(union_weights(model)[2][: len(at_step)][rows.numpy()]) if weighted else None
-    n_expert_data = len(model.expert_data)  # type: ignore[arg-type]
     actor = model.policy.actor
     optimizer = th.optim.Adam(actor.parameters(), lr=3e-4)
     generator = th.Generator().manual_seed(0)
@@ -172,13 +172,21 @@ def refit(model: DemoDICE, steps: int, rows_kind: str, first: int = 50) -> None:
             if probs is None
             else rows[th.multinomial(probs, 256, True, generator=generator)]
         )
-        if rows_kind == "mixed":  # the union's first rows are D^E's
+        if rows_kind == "mixed":
             drawn = th.cat([drawn[:128], th.randint(n_expert_data, (128,), generator=generator)])
         batch = model.union_buffer.rows(drawn)
         loss = -actor.log_prob(batch.observations, batch.actions).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+
+
+def all_figures(model: DemoDICE, env_id: str, episodes: int, kick: int) -> dict[str, Any]:
+    """The data, rollout and (on HalfCheetah) from-expert figures of the module docstring."""
+    out = {**data_figures(model), **rollout_figures(model, env_id, episodes, kick)}
+    if env_id.startswith("HalfCheetah"):
+        out.update(from_expert_figures(model, env_id))
+    return out
 
 
 def main() -> None:
@@ -196,17 +204,12 @@ def main() -> None:
     for path in args.checkpoint:
         model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
         model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
-        row = {"checkpoint": path.name, "step": model.num_timesteps, **data_figures(model)}
-        row.update(rollout_figures(model, args.env, args.episodes, args.kick))
-        if args.env.startswith("HalfCheetah"):
-            row.update(from_expert_figures(model, args.env))
+        row = {"checkpoint": path.name, "step": model.num_timesteps, **all_figures(model, args.env, args.episodes, args.kick)}
         if args.refit_start:
             refit(model, args.refit_start, args.refit_rows)
             prefix = REFITS[args.refit_rows]
             row[f"{prefix}_steps"] = args.refit_start
-            again = {**data_figures(model), **rollout_figures(model, args.env, args.episodes, args.kick)}
-            if args.env.startswith("HalfCheetah"):
-                again.update(from_expert_figures(model, args.env))
+            again = all_figures(model, args.env, args.episodes, args.kick)
             keep = ("returns", "expert_mse_t0", "expert_mse_t100", "expert_mse", "from_expert_reward_per_step")
             row.update({f"{prefix}_{key}": again[key] for key in keep if key in again})
         row = {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}

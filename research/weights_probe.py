@@ -96,8 +96,8 @@ def figures(model: DemoDICE, sample: th.Tensor, steps: np.ndarray) -> dict[str, 
                 reward_gap = float(step_reward[live_expert].mean() - step_reward[live_other].mean())
                 out[f"reward_gap_t{t}"], out[f"nu_gap_t{t}"] = reward_gap, adv_gap - reward_gap
     push_off = steps < FIRST_STEPS
-    out["weight_share_first10"] = float(weights[push_off].sum() / weights.sum())
-    out["non_expert_share_first10"] = float(weights[push_off & ~expert].sum() / weights[push_off].sum())
+    out[f"weight_share_first{FIRST_STEPS}"] = float(weights[push_off].sum() / weights.sum())
+    out[f"non_expert_share_first{FIRST_STEPS}"] = float(weights[push_off & ~expert].sum() / weights[push_off].sum())
     out["reward_gap"] = float(reward[:n_real][expert].mean() - reward[:n_real][~expert].mean())
     draw = th.Generator().manual_seed(1)
     batches = th.randint(len(all_weights), (200, model.batch_size), generator=draw).numpy()
