@@ -95,7 +95,7 @@ def write_dataset(
 
     The dataset is written under a hidden temporary folder of the datasets root and renamed into place only when
     complete, so an interrupted or failed write (disk full, Ctrl-C) leaves no half-written dataset; concurrent
-    writers of one id take turns at the swap, and the temporary folders of killed writers are removed.
+    writers of one id take turns at the swap and the reopen, and the temporary folders of killed writers are removed.
 
     :param dataset_id: e.g. ``"sb3demodice/pendulum/expert-v0"``
     :param episodes: from :func:`~sb3_demodice.data.rollouts.rollout_episodes`
@@ -141,10 +141,13 @@ def write_dataset(
             if final.exists():
                 final.rename(trash)
             (tmp_root / dataset_id).rename(final)
+            # opened inside the turn: a writer of the same id could otherwise swap ``final`` out between the rename and the
+            # open, and the open would find no folder
+            dataset = minari.load_dataset(dataset_id)
         shutil.rmtree(trash, ignore_errors=True)
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
-    return minari.load_dataset(dataset_id)
+    return dataset
 
 
 def check_namespace(namespace: str) -> None:
