@@ -29,6 +29,7 @@ CASES: list[tuple[type, dict[str, Any], dict[str, list[Any]]]] = [
     (DemoDICE, {"learning_rate": 1e-3}, {"alpha": [0.0, 0.05, 0.5], "critic_learning_rate": [3e-4, 1e-3, 3e-3]}),
     (DemoDICE, {"pretrain_discriminator_steps": 3, "absorbing": False}, {"discriminator_gradient_penalty": [1.0, 10.0, 5.0]}),
     (DemoDICE, {"discriminator_action_input": "scaled"}, {"alpha": [0.0, 0.05, 0.5]}),
+    (DemoDICE, {"discriminator_gradient_penalty": 0.0}, {"expert_bc_coef": [0.5, 1.0, 3.0]}),
     (BC, {}, {"beta": [0.1, 0.5, 0.9], "learning_rate": [1e-4, 3e-4, 1e-3]}),
     (ISWBC, {}, {"weight_threshold": [0.0, 0.5, 1.0]}),
     (ValueDICE, {}, {"learning_rate": [1e-5, 1e-4, 1e-3], "replay_regularization": [0.0, 0.1, 1.0]}),
@@ -157,6 +158,8 @@ def test_members_that_can_not_share_a_batch_are_refused(pendulum_datasets):
         train_members(BC, "MlpPolicy", "Pendulum-v1", e, r, seeds=[0, 1], batch_size=[16, 32])
     with pytest.raises(ValueError, match="beta = 0"):
         train_members(BC, "MlpPolicy", "Pendulum-v1", e, r, seeds=[0, 1], beta=[0.0, 0.5], **SMALL)
+    with pytest.raises(ValueError, match="whether expert_bc_coef is 0"):
+        train_members(DemoDICE, "MlpPolicy", "Pendulum-v1", e, r, seeds=[0, 1], expert_bc_coef=[0.0, 1.0], **SMALL)
     with pytest.raises(ValueError, match="policy"):
         BatchedRuns(
             [

@@ -389,7 +389,7 @@ def test_defaults_are_table_1(pendulum_datasets: dict[str, str]) -> None:
     lrs = {name: getattr(model, f"{name}_optimizer").param_groups[0]["lr"] for name in ("actor", "nu", "discriminator")}
     assert lrs == {"actor": 3e-5, "nu": 3e-4, "discriminator": 3e-4}
     assert model.policy.net_arch == {"pi": [256, 256], "nu": [256, 256], "disc": [256, 256]}
-    assert not model.policy.state_dependent_std
+    assert not model.policy.state_dependent_std and model.expert_bc_coef == 0
     assert model.policy.net_obs_dim == 4  # Pendulum's 3 features and the absorbing flag
 
 
@@ -567,3 +567,27 @@ def test_scaled_discriminator_action_input(pendulum_datasets: dict[str, str], tm
     assert th.equal(resumed.policy.discriminator.action_scale, disc.action_scale)
     with pytest.raises(ValueError, match="discriminator_action_input must be one of"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, discriminator_action_input="std")
+
+
+def test_expert_bc_term_adds_bc_on_the_expert_batch(pendulum_datasets: dict[str, str]) -> None:
+    """``expert_bc_coef``: the actor loss is Eq. 20 plus coef times BC's loss on the expert batch, its gradient too."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    kwargs: dict[str, Any] = {"batch_size": 32, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
+    model = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, expert_bc_coef=2.5, **kwargs)
+    model.learn(2, log_interval=0)  # buffers set up
+    expert_batch, union = model.expert_buffer.sample(32), model.union_buffer.sample(32)
+    adv = th.randn(32)
+    actor = model.policy.actor
+
+    def gradient(loss: th.Tensor) -> th.Tensor:
+        return th.cat([g.flatten() for g in th.autograd.grad(loss, list(actor.parameters()), retain_graph=True)])
+
+    eq20, _ = actor_loss(actor.log_prob(union.observations, union.actions), adv, model.alpha)
+    nll = -actor.log_prob(expert_batch.observations, expert_batch.actions).mean()
+    loss = model._actor_loss(expert_batch, union, adv)
+    th.testing.assert_close(loss, eq20 + 2.5 * nll)
+    th.testing.assert_close(gradient(loss), gradient(eq20) + 2.5 * gradient(nll))
+    assert gradient(nll).abs().max() > 1e-4  # the term moves the actor
+    th.testing.assert_close(model._log_values["train/expert_nll"][-1], nll.detach())
+    with pytest.raises(ValueError, match="expert_bc_coef must be >= 0"):
+        DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, expert_bc_coef=-1.0)

@@ -236,12 +236,10 @@ def _interpolate(a: th.Tensor, b: th.Tensor, eps: th.Tensor) -> th.Tensor:
     return eps * a + (1 - eps) * b
 
 
-def _all_or_none_positive(models: Sequence[OfflineAlgorithm], name: str) -> bool:
+def _all_or_none_positive(models: Sequence[OfflineAlgorithm], name: str, changes: str = "the random draws") -> bool:
     positive = {getattr(m, name) > 0 for m in models}
     if len(positive) != 1:
-        raise ValueError(
-            f"Members differ in whether {name} is 0, which changes the random draws of a step: batch them separately."
-        )
+        raise ValueError(f"Members differ in whether {name} is 0, which changes {changes} of a step: batch them separately.")
     return positive.pop()
 
 
@@ -254,7 +252,7 @@ class BatchedDemoDICE(BatchedUpdate):
     algorithm = DemoDICE
     per_member = (
         "alpha", "gamma", "learning_rate", "critic_learning_rate", "discriminator_learning_rate",
-        "discriminator_gradient_penalty", "nu_gradient_penalty",
+        "discriminator_gradient_penalty", "nu_gradient_penalty", "expert_bc_coef",
     )  # fmt: skip
     shared = (*BatchedUpdate.shared, "pretrain_discriminator_steps", "absorbing_reward")
 
@@ -262,6 +260,7 @@ class BatchedDemoDICE(BatchedUpdate):
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
         _all_or_none_positive(models, "discriminator_gradient_penalty")
         _all_or_none_positive(models, "nu_gradient_penalty")
+        _all_or_none_positive(models, "expert_bc_coef", changes="the actor loss's terms and records")
 
     def __init__(self, models: Sequence[DemoDICE], params: StackedParameters) -> None:
         super().__init__(models, params)
@@ -270,6 +269,8 @@ class BatchedDemoDICE(BatchedUpdate):
         self.alpha, self.gamma = self.hyper("alpha"), self.hyper("gamma")
         self.disc_coef = self.hyper("discriminator_gradient_penalty") if self.disc_penalty else None
         self.nu_coef = self.hyper("nu_gradient_penalty")
+        self.expert_bc = _all_or_none_positive(models, "expert_bc_coef", changes="the actor loss's terms and records")
+        self.expert_bc_coef = self.hyper("expert_bc_coef").squeeze(-1)
         # the exact absorbing reward of each member's data (nan: no absorbing row; -inf: D^E never reaches it)
         ratios = [m._absorbing_log_ratio for m in models]
         self.ratio_set = th.tensor([[math.isfinite(r)] for r in ratios], device=self.device)
@@ -352,6 +353,10 @@ class BatchedDemoDICE(BatchedUpdate):
         log_prob = self.actor_log_prob(self.union, u)
         weights = th.softmax(adv.detach() / (1.0 + self.alpha), dim=-1) * b
         loss = -(weights * log_prob).mean(dim=-1)
+        if self.expert_bc:
+            expert_nll = -self.actor_log_prob(self.expert, draws["expert_idx"]).mean(dim=-1)
+            records["train/expert_nll"] = expert_nll
+            loss = loss + self.expert_bc_coef * expert_nll
         probs = weights / b
         records["train/actor_loss"] = loss
         records["train/w_max"] = weights.max(dim=-1).values

@@ -139,6 +139,8 @@ class DemoDICE(OfflineAlgorithm):
     :param discriminator_action_input: ``"raw"`` (the paper: c sees concat(s, a)) or ``"scaled"`` (a departure, an
         option: c sees each action dimension divided by its standard deviation in D^I, so actions weigh in c and in
         its gradient penalty as much as the normalised states do)
+    :param expert_bc_coef: weight of a BC term on D^E added to Eq. 20's actor loss, ``-coef * mean log pi(a|s)`` over
+        the expert batch the step already draws (0, the default, is the paper; a departure, an option)
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
     """
@@ -169,6 +171,7 @@ class DemoDICE(OfflineAlgorithm):
         pretrain_discriminator_steps: int = 0,
         absorbing_reward: str = "exact",
         discriminator_action_input: str = "raw",
+        expert_bc_coef: float = 0.0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -176,6 +179,8 @@ class DemoDICE(OfflineAlgorithm):
             raise ValueError(f"Need alpha >= 0 and 0 <= gamma < 1, got alpha={alpha}, gamma={gamma}.")
         if discriminator_gradient_penalty < 0 or nu_gradient_penalty < 0 or pretrain_discriminator_steps < 0:
             raise ValueError("Gradient penalty coefficients and pretrain_discriminator_steps must be >= 0.")
+        if not expert_bc_coef >= 0:
+            raise ValueError(f"expert_bc_coef must be >= 0 (0: the paper's actor loss), got {expert_bc_coef}.")
         if absorbing_reward not in ABSORBING_REWARDS:
             raise ValueError(f"absorbing_reward must be one of {ABSORBING_REWARDS}, got {absorbing_reward!r}.")
         if discriminator_action_input not in DISCRIMINATOR_ACTION_INPUTS:
@@ -194,6 +199,7 @@ class DemoDICE(OfflineAlgorithm):
         self.pretrain_discriminator_steps = pretrain_discriminator_steps
         self.absorbing_reward = absorbing_reward
         self.discriminator_action_input = discriminator_action_input
+        self.expert_bc_coef = expert_bc_coef
         self._absorbing_log_ratio = math.nan
         self._weight_sums: th.Tensor | None = None
         if _init_setup_model:
@@ -273,10 +279,15 @@ class DemoDICE(OfflineAlgorithm):
             loss = loss + self.nu_gradient_penalty * grad_penalty
         return loss, adv
 
-    def _actor_loss(self, union: TransitionBatch, adv: th.Tensor) -> th.Tensor:
-        """Eq. 20 on the union batch; records the loss and the weights' figures."""
+    def _actor_loss(self, expert: TransitionBatch, union: TransitionBatch, adv: th.Tensor) -> th.Tensor:
+        """Eq. 20 on the union batch, plus ``expert_bc_coef`` times BC's loss on the expert batch; records the loss and
+        the weights' figures (and ``train/expert_nll``, -mean log pi on the expert batch, when the BC term is on)."""
         log_prob = self.policy.actor.log_prob(union.observations, union.actions)
         loss, weights = actor_loss(log_prob, adv.detach(), self.alpha)
+        if self.expert_bc_coef > 0:
+            expert_nll = -self.policy.actor.log_prob(expert.observations, expert.actions).mean()
+            self._record("train/expert_nll", expert_nll)
+            loss = loss + self.expert_bc_coef * expert_nll
         probs = weights / weights.shape[0]
         self._record("train/actor_loss", loss)
         self._record("train/w_max", weights.max())
@@ -305,7 +316,7 @@ class DemoDICE(OfflineAlgorithm):
                     union_logits = self.policy.discriminator(union.observations, union.actions)
             reward, into_absorbing = self._reward(union, union_logits)  # Eq. 14, detached: no gradient into c
             nu_loss, adv = self._nu_loss(expert, union, reward, into_absorbing)
-            losses += [nu_loss, self._actor_loss(union, adv)]
+            losses += [nu_loss, self._actor_loss(expert, union, adv)]
             self._optimize(th.stack(losses).sum(), *names, "nu", "actor")
 
     def _dump_logs(self) -> None:
