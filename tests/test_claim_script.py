@@ -32,6 +32,9 @@ def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
     assert ("Pendulum-v1", "M3", "demodice@gamma=0.995") in algos and ("HalfCheetah-v5", "M3", "demodice@gamma=0.999") in algos
     assert claim.variant_label("demodice@gamma=0.995", "Pendulum-v1") == "demodice (gamma=1-1/T)"
     assert claim.variant_label("bc@beta=0", "Pendulum-v1") == "bc@beta=0"
+    bc_term = "demodice@discriminator_gradient_penalty=0.0@gamma=0.999@expert_bc_coef=1.0"
+    assert ("HalfCheetah-v5", "M3", bc_term) in algos
+    assert claim.variant_label(bc_term, "HalfCheetah-v5") == "demodice (penalty=0,gamma=1-1/T,BC on D^E)"
     assert claim.variant_label(f"demodice@{claim.WIDE}", "HalfCheetah-v5") == "demodice ([256, 256])"
     wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
     assert sum(claim.WIDE in s.algo for s in wide) == 3
