@@ -1,0 +1,70 @@
+"""Per-seed learning curves of DemoDICE with and without the BC term on D^E (``expert_bc_coef``), one line per run.
+
+Reads claim-format JSON (``research.claim_cells``) from the folders given, keeps one env and task, and names each
+line by its label's settings and seed, so two seeds of one setting stay two lines (a mean would hide a late fall):
+
+    python -m research.bc_term_curves research/results/bc_term research/results/hc_start research/results/frozen_c \
+        --env HalfCheetah-v5 --out research/results/bc_term/halfcheetah.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from sb3_demodice.zoo.plots import plot_curves
+
+#: Short names of the ``@key=value`` overrides in a label, in the order they are shown.
+SHORT = {
+    "discriminator_gradient_penalty": "penalty",
+    "gamma": "gamma",
+    "learning_rate": "actor lr",
+    "expert_bc_coef": "BC on D^E",
+}
+
+
+def line_name(result: dict[str, Any]) -> str:
+    """``demodice@discriminator_gradient_penalty=0.0@expert_bc_coef=1.0`` seed 1 -> ``penalty 0.0, BC on D^E 1.0,
+    seed 1``; a label without overrides is ``Table 1``."""
+    overrides = dict(part.split("=", 1) for part in result["label"].split("@")[1:])
+    named = [f"{SHORT.get(key, key)} {value}" for key, value in overrides.items()]
+    return f"{', '.join(named) or 'Table 1'}, seed {result['seed']}"
+
+
+#: Runs whose label sets one of these are left out: they answer other questions (the actor's learning rate, c frozen).
+SKIP = ("learning_rate", "pretrain_discriminator_steps")
+
+
+def runs(folders: list[Path], env: str, task: str) -> list[dict[str, Any]]:
+    """The DemoDICE runs of ``env`` and ``task`` in ``folders`` but those that set a :data:`SKIP` key, each with its
+    line name as its label."""
+    found = []
+    for folder in folders:
+        for path in sorted(folder.glob("*.json")):
+            result = json.loads(path.read_text())
+            if result.get("env") != env or result.get("task") != task or result.get("algo") != "demodice":
+                continue
+            if any(f"@{key}=" in result["label"] for key in SKIP):
+                continue
+            found.append({**result, "label": line_name(result)})
+    return found
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--task", default="M3")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    found = runs(args.folders, args.env, args.task)
+    if not found:
+        raise SystemExit(f"No DemoDICE run of {args.env} {args.task} in {', '.join(map(str, args.folders))}.")
+    title = f"{args.env} {args.task}: DemoDICE with and without a BC term on D^E, per seed"
+    print(plot_curves(found, args.out, title))
+
+
+if __name__ == "__main__":
+    main()
