@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sb3_demodice.zoo.plots import plot_curves
+from sb3_demodice.files import whole_file
 
 #: Short names of the ``@key=value`` overrides in a label, in the order they are shown.
 SHORT = {
@@ -52,6 +52,34 @@ def runs(folders: list[Path], env: str, task: str) -> list[dict[str, Any]]:
     return found
 
 
+def figure(found: list[dict[str, Any]], out: Path, title: str) -> Path:
+    """One panel, a color per setting and a line style per seed (the label's settings and seed, :func:`line_name`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    settings = sorted({run["label"].rsplit(", seed ", 1)[0] for run in found})
+    styles = ("-", "--", ":", "-.")
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    for run in sorted(found, key=lambda r: r["label"]):
+        setting, seed = run["label"].rsplit(", seed ", 1)
+        color = plt.get_cmap("tab10")(settings.index(setting) % 10)
+        steps, scores = run["eval"]["timesteps"], run["eval"]["mean_normalized_score"]
+        ax.plot(steps, scores, color=color, linestyle=styles[int(seed) % len(styles)], label=run["label"], marker=".")
+    for level in (0.0, 100.0):
+        ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
+    ax.set_xlabel("gradient steps")
+    ax.set_ylabel("normalized score (10 episodes)")
+    ax.set_title(title, fontsize="medium")
+    ax.legend(fontsize="small", loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+    fig.tight_layout()
+    with whole_file(out) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folders", nargs="+", type=Path)
@@ -62,8 +90,7 @@ def main() -> None:
     found = runs(args.folders, args.env, args.task)
     if not found:
         raise SystemExit(f"No DemoDICE run of {args.env} {args.task} in {', '.join(map(str, args.folders))}.")
-    title = f"{args.env} {args.task}: DemoDICE with and without a BC term on D^E, per seed"
-    print(plot_curves(found, args.out, title))
+    print(figure(found, args.out, f"{args.env} {args.task}: DemoDICE with and without a BC term on D^E, per seed"))
 
 
 if __name__ == "__main__":
