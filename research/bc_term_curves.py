@@ -25,12 +25,16 @@ SHORT = {
 }
 
 
-def line_name(result: dict[str, Any]) -> str:
-    """``demodice@discriminator_gradient_penalty=0.0@expert_bc_coef=1.0`` seed 1 -> ``penalty 0.0, BC on D^E 1.0,
-    seed 1``; a label without overrides is ``Table 1``."""
+def setting_name(result: dict[str, Any]) -> str:
+    """``demodice@discriminator_gradient_penalty=0.0@expert_bc_coef=1.0`` -> ``penalty 0.0, BC on D^E 1.0``; a label
+    without overrides is ``Table 1``."""
     overrides = dict(part.split("=", 1) for part in result["label"].split("@")[1:])
-    named = [f"{SHORT.get(key, key)} {value}" for key, value in overrides.items()]
-    return f"{', '.join(named) or 'Table 1'}, seed {result['seed']}"
+    return ", ".join(f"{SHORT.get(key, key)} {value}" for key, value in overrides.items()) or "Table 1"
+
+
+def line_name(result: dict[str, Any]) -> str:
+    """A run's line in the figure: its :func:`setting_name` and seed, ``penalty 0.0, BC on D^E 1.0, seed 1``."""
+    return f"{setting_name(result)}, seed {result['seed']}"
 
 
 #: Runs whose label sets one of these are left out: they answer other questions (the actor's learning rate, c frozen).
@@ -38,8 +42,7 @@ SKIP = ("learning_rate", "pretrain_discriminator_steps")
 
 
 def runs(folders: list[Path], env: str, task: str) -> list[dict[str, Any]]:
-    """The DemoDICE runs of ``env`` and ``task`` in ``folders`` but those that set a :data:`SKIP` key, each with its
-    line name as its label."""
+    """The DemoDICE runs of ``env`` and ``task`` in ``folders`` but those that set a :data:`SKIP` key."""
     found = []
     for folder in folders:
         for path in sorted(folder.glob("*.json")):
@@ -48,25 +51,24 @@ def runs(folders: list[Path], env: str, task: str) -> list[dict[str, Any]]:
                 continue
             if any(f"@{key}=" in result["label"] for key in SKIP):
                 continue
-            found.append({**result, "label": line_name(result)})
+            found.append(result)
     return found
 
 
 def figure(found: list[dict[str, Any]], out: Path, title: str) -> Path:
-    """One panel, a color per setting and a line style per seed (the label's settings and seed, :func:`line_name`)."""
+    """One panel, a line per run (:func:`line_name`): a color per setting, a line style per seed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings = sorted({run["label"].rsplit(", seed ", 1)[0] for run in found})
+    settings = sorted({setting_name(run) for run in found})
     styles = ("-", "--", ":", "-.")
     fig, ax = plt.subplots(figsize=(9, 4.8))
-    for run in sorted(found, key=lambda r: r["label"]):
-        setting, seed = run["label"].rsplit(", seed ", 1)
-        color = plt.get_cmap("tab10")(settings.index(setting) % 10)
+    for run in sorted(found, key=line_name):
+        color = plt.get_cmap("tab10")(settings.index(setting_name(run)) % 10)
         steps, scores = run["eval"]["timesteps"], run["eval"]["mean_normalized_score"]
-        ax.plot(steps, scores, color=color, linestyle=styles[int(seed) % len(styles)], label=run["label"], marker=".")
+        ax.plot(steps, scores, color=color, linestyle=styles[run["seed"] % len(styles)], label=line_name(run), marker=".")
     for level in (0.0, 100.0):
         ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
     ax.set_xlabel("gradient steps")

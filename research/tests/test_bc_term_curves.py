@@ -23,5 +23,5 @@ def test_lines_are_named_by_settings_and_seed(tmp_path: Path) -> None:
     write(tmp_path, "demodice@pretrain_discriminator_steps=30000", 0)  # another question
     write(tmp_path, "bc@beta=1", 0, algo="bc")
     write(tmp_path, "demodice", 0, env="Pendulum-v1")
-    names = sorted(run["label"] for run in bc_term_curves.runs([tmp_path], "HalfCheetah-v5", "M3"))
+    names = sorted(map(bc_term_curves.line_name, bc_term_curves.runs([tmp_path], "HalfCheetah-v5", "M3")))
     assert names == ["Table 1, seed 0", "penalty 0.0, gamma 0.999, BC on D^E 1.0, seed 1"]

@@ -246,6 +246,10 @@ def _all_or_none_positive(models: Sequence[OfflineAlgorithm], name: str, changes
 # ---------------------------------------------------------------------------------------------------- DemoDICE
 
 
+#: What ``expert_bc_coef`` being 0 or not changes in a DemoDICE step (its members must agree on it).
+BC_TERM_CHANGES = "the actor loss's terms and records"
+
+
 class BatchedDemoDICE(BatchedUpdate):
     """:meth:`DemoDICE.train` for K members."""
 
@@ -260,7 +264,7 @@ class BatchedDemoDICE(BatchedUpdate):
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
         _all_or_none_positive(models, "discriminator_gradient_penalty")
         _all_or_none_positive(models, "nu_gradient_penalty")
-        _all_or_none_positive(models, "expert_bc_coef", changes="the actor loss's terms and records")
+        _all_or_none_positive(models, "expert_bc_coef", changes=BC_TERM_CHANGES)
 
     def __init__(self, models: Sequence[DemoDICE], params: StackedParameters) -> None:
         super().__init__(models, params)
@@ -269,7 +273,7 @@ class BatchedDemoDICE(BatchedUpdate):
         self.alpha, self.gamma = self.hyper("alpha"), self.hyper("gamma")
         self.disc_coef = self.hyper("discriminator_gradient_penalty") if self.disc_penalty else None
         self.nu_coef = self.hyper("nu_gradient_penalty")
-        self.expert_bc = _all_or_none_positive(models, "expert_bc_coef", changes="the actor loss's terms and records")
+        self.expert_bc = _all_or_none_positive(models, "expert_bc_coef", changes=BC_TERM_CHANGES)
         self.expert_bc_coef = self.hyper("expert_bc_coef").squeeze(-1)
         # the exact absorbing reward of each member's data (nan: no absorbing row; -inf: D^E never reaches it)
         ratios = [m._absorbing_log_ratio for m in models]
