@@ -15,6 +15,7 @@ skipped: it resumes where it stopped); the seeds of a cell train as one batched 
     python benchmarks/claim.py --plan                         # member-updates and hours, per algorithm
     python benchmarks/claim.py --envs Pendulum-v1 --tasks M3  # a part of the grid (resumable)
     python benchmarks/claim.py --table                        # claim.md + budget.png from the results
+    python benchmarks/claim.py --table --results-dir A --also B  # the same for other folders, written into A
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import defaultdict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -177,12 +178,33 @@ def _fmt(stat: Stat | None) -> str:
     return "-" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]})"
 
 
+def data_of(result: dict[str, Any]) -> tuple[str, str] | None:
+    """The (D^E, D^I) fingerprints a run trained on; None for a run that does not record them."""
+    data = result.get("data")
+    if not data:
+        return None
+    return data["expert_data"]["fingerprint"], data["imperfect_data"]["fingerprint"]
+
+
 def cells_of(results: list[dict[str, Any]], task: str) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """env -> label (variants named by their rule, :func:`variant_label`) -> the runs on ``task``."""
+    """env -> label (variants named by their rule, :func:`variant_label`) -> the runs on ``task``.
+
+    Raises ValueError if the runs of one cell trained on different data (their fingerprints differ): a table row
+    compares methods on one data set."""
     cells: dict[str, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+    seen: dict[str, set[tuple[str, str]]] = defaultdict(set)
     for result in results:
         if result["task"] == task:
             cells[result["env"]][variant_label(result.get("label", result["algo"]), result["env"])].append(result)
+            if (data := data_of(result)) is not None:
+                seen[result["env"]].add(data)
+    for env, data_sets in seen.items():
+        if len(data_sets) > 1:
+            names = ", ".join(f"D^E {expert} / D^I {imperfect}" for expert, imperfect in sorted(data_sets))
+            raise ValueError(
+                f"The {env} {task} runs trained on {len(data_sets)} data sets ({names}): one table compares methods on "
+                "one data set. Keep each data set's runs in their own results folder and build a table per folder."
+            )
     return cells
 
 
@@ -205,8 +227,9 @@ def claim_table(results: list[dict[str, Any]], task: str = "M3") -> str:
             demodice = cell_stat(labels.get("demodice", []), budget)
             best = best_bc(labels, budget)
             others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
+            bc_fails = best[0] if best is not None and best[0][0] < 60 else None  # then each variant gets a verdict
             variants = [
-                f"{label[len('demodice (') : -1]} {stat[0]:.1f}"
+                f"{label[len('demodice (') : -1]} {stat[0]:.1f}" + (f" ({verdict(stat, bc_fails)})" if bc_fails else "")
                 for label, runs in sorted(labels.items())
                 if label.startswith("demodice (") and (stat := cell_stat(runs, budget))
             ]
@@ -265,18 +288,20 @@ def summary_table(results: list[dict[str, Any]], budget: int = SUMMARY_BUDGET, t
     return "\n".join(lines)
 
 
-def write_outputs(results_dir: Path) -> None:
-    """claim.md (the claim table on M3 and M1) and budget.png (every cell's curves) in ``results_dir``."""
+def write_outputs(results_dir: Path, also: Sequence[Path] = ()) -> None:
+    """claim.md (the claim table on M3 and M1) and budget.png (every cell's curves) in ``results_dir``, from its runs
+    and those in the folders ``also`` (the README's and docs' tables are updated from the published folder alone)."""
     from sb3_demodice.zoo.plots import load_results, plot_curves
 
-    results = load_results([results_dir])
+    results = load_results([results_dir, *also])
     for result in results:
         result["label"] = variant_label(result.get("label", result["algo"]), result["env"])
     tasks = [task for task in ("M3", "M1") if any(result["task"] == task for result in results)]
     text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in tasks)
     note = (
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
-        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
+        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20; "
+        "each variant's verdict by the same rule is in brackets."
     )
     write_text_whole(results_dir / "claim.md", f"{text}\n\n{note}\n")
     figure = plot_curves(results, results_dir / "budget.png", "Normalized score against gradient steps (v2 grid)")
@@ -288,7 +313,7 @@ def write_outputs(results_dir: Path) -> None:
             f"{long_env}: normalized score against gradient steps",
         )
     updated = []
-    if results_dir.resolve() == RESULTS.resolve():
+    if results_dir.resolve() == RESULTS.resolve() and not also:
         pages = [
             (ROOT.parent / "README.md", f"{summary_table(results)}\n\n{note}", SUMMARY_BEGIN, SUMMARY_END),
             (ROOT.parent / "docs" / "reproduction-v2.md", f"{text}\n\n{note}", TABLE_BEGIN, TABLE_END),
@@ -305,6 +330,9 @@ def main() -> None:
     parser.add_argument("--algos", default=None, help="only these sweep entries (comma-separated), e.g. demodice,bc@beta=0")
     parser.add_argument("--wide", action="store_true", help="add [256, 256] runs on HalfCheetah-v5 and IDP M3")
     parser.add_argument("--results-dir", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--also", type=Path, action="append", default=[], help="with --table: another results folder read into the table"
+    )
     parser.add_argument("-f", "--log-folder", type=Path, default=Path("logs/claim"), help="rl-zoo log folders")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--standalone", action="store_true", help="one run per seed instead of one batched run per cell")
@@ -312,7 +340,7 @@ def main() -> None:
     parser.add_argument("--table", action="store_true", help="only rebuild claim.md and budget.png from the JSON")
     args = parser.parse_args()
     if args.table:
-        write_outputs(args.results_dir)
+        write_outputs(args.results_dir, args.also)
         return
     grid = build_grid(args.envs.split(","), args.tasks.split(","), parse_seeds(args.seeds), args.wide)
     if args.algos:

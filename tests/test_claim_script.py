@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -14,11 +16,12 @@ def claim(load_benchmark: Callable[[str], ModuleType]) -> ModuleType:
     return load_benchmark("claim")
 
 
-def result(env: str, label: str, seed: int, scores: list[float], task: str = "M3") -> dict[str, Any]:
+def result(env: str, label: str, seed: int, scores: list[float], task: str = "M3", expert: str = "e0") -> dict[str, Any]:
     steps = [10_000 * (i + 1) for i in range(len(scores))]
     return {
         "env": env, "task": task, "algo": label.split("@")[0], "label": label, "seed": seed,
         "eval": {"timesteps": steps, "mean_normalized_score": scores}, "final_normalized_score": scores[-1],
+        "data": {"expert_data": {"fingerprint": expert}, "imperfect_data": {"fingerprint": "i0"}},
     }  # fmt: skip
 
 
@@ -65,7 +68,8 @@ def test_claim_table_verdicts(claim: ModuleType) -> None:
     assert "| BC does not fail |" in rows["Reacher-v5", "100k"]
     assert ("Hopper-v5", "20k") in rows and ("Hopper-v5", "30k") in rows  # the earlier grid's budgets
     hopper = rows["Hopper-v5", "50k"]
-    assert "| fails |" in hopper and "penalty=0 95.0" in hopper
+    assert "| fails |" in hopper and "penalty=0 95.0 (holds)" in hopper  # BC fails there: the variant's own verdict
+    assert "(holds)" not in rows["Reacher-v5", "100k"] and "(fails)" not in rows["Reacher-v5", "100k"]
     assert ("Pendulum-v1", "300k") not in rows  # no run reached it
 
 
@@ -90,3 +94,25 @@ def test_readme_summary_shows_both_settings_and_their_verdicts(claim: ModuleType
     assert rows["Pendulum-v1"].endswith(
         "| - | 30.0 ± 0.0 (n=2) beta=0 | holds (Table 1) | 100k: 85.0 vs 70.0 beta=0, BC does not fail |"
     )
+
+
+def test_a_cell_of_two_data_sets_is_refused(claim: ModuleType) -> None:
+    results = [result("HalfCheetah-v5", "demodice", 0, [5.0] * 3), result("HalfCheetah-v5", "bc@beta=1", 0, [40.0] * 3)]
+    assert "HalfCheetah-v5" in claim.claim_table(results)
+    results.append(result("HalfCheetah-v5", "bc@beta=0", 0, [5.0] * 3, expert="e1"))
+    with pytest.raises(ValueError, match="HalfCheetah-v5 M3 runs trained on 2 data sets.*own results folder"):
+        claim.claim_table(results)
+    assert "Pendulum-v1" in claim.claim_table([*results[:2], result("Pendulum-v1", "demodice", 0, [80.0] * 3, expert="e1")])
+
+
+def test_table_reads_the_other_folders_into_the_first(claim: ModuleType, tmp_path: Path) -> None:
+    first, other = tmp_path / "first", tmp_path / "other"
+    for folder, label in ((first, "demodice"), (other, "bc@beta=1")):
+        folder.mkdir()
+        run = result("HalfCheetah-v5", label, 0, [5.0 if label == "demodice" else 40.0] * 3)
+        run |= {"name": f"{label}__HalfCheetah-v5__M3__seed0", "n_timesteps": 30_000, "last_k": 3}
+        (folder / f"{label}.json").write_text(json.dumps(run))
+    claim.write_outputs(first, [other])
+    table = (first / "claim.md").read_text()
+    assert "| HalfCheetah-v5 | 30k | 5.0 ± 0.0 (n=1) | 40.0 ± 0.0 (n=1) beta=1 |" in table
+    assert not (other / "claim.md").exists() and (first / "budget.png").exists()
