@@ -300,10 +300,10 @@ def write_outputs(results_dir: Path, also: Sequence[Path] = ()) -> None:
     text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in tasks)
     note = (
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
-        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20; "
-        "each variant's verdict by the same rule is in brackets."
+        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
     )
-    write_text_whole(results_dir / "claim.md", f"{text}\n\n{note}\n")
+    variants_note = " Where it is below 60, each DemoDICE variant's verdict by the same rule is in brackets."
+    write_text_whole(results_dir / "claim.md", f"{text}\n\n{note}{variants_note}\n")
     figure = plot_curves(results, results_dir / "budget.png", "Normalized score against gradient steps (v2 grid)")
     long_env = LONG_CELL[0]  # the budget study's env alone, its curves readable at full length
     if any(result["env"] == long_env and result["eval"]["timesteps"][-1] > 30_000 for result in results):
@@ -316,10 +316,10 @@ def write_outputs(results_dir: Path, also: Sequence[Path] = ()) -> None:
     if results_dir.resolve() == RESULTS.resolve() and not also:
         pages = [
             (ROOT.parent / "README.md", f"{summary_table(results)}\n\n{note}", SUMMARY_BEGIN, SUMMARY_END),
-            (ROOT.parent / "docs" / "reproduction-v2.md", f"{text}\n\n{note}", TABLE_BEGIN, TABLE_END),
+            (ROOT.parent / "docs" / "reproduction-v2.md", f"{text}\n\n{note}{variants_note}", TABLE_BEGIN, TABLE_END),
         ]
         updated = [path.name for path, block, begin, end in pages if replace_marked(path, block, begin, end)]
-    print(f"{text}\n\n{note}\nfigure: {figure}\nupdated: {', '.join(updated) or 'nothing'}")
+    print(f"{text}\n\n{note}{variants_note}\nfigure: {figure}\nupdated: {', '.join(updated) or 'nothing'}")
 
 
 def main() -> None:
