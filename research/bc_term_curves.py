@@ -63,7 +63,7 @@ def figure(found: list[dict[str, Any]], out: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     settings = sorted({setting_name(run) for run in found})
-    styles = ("-", "--", ":", "-.")
+    styles: tuple[Any, ...] = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))  # seeds 0-4 apart
     fig, ax = plt.subplots(figsize=(9, 4.8))
     for run in sorted(found, key=line_name):
         color = plt.get_cmap("tab10")(settings.index(setting_name(run)) % 10)
