@@ -97,6 +97,18 @@ def test_title_and_legend_fit_a_one_panel_figure(results_dir: Path) -> None:
         assert 0 <= box.x0 < box.x1 <= fig.bbox.width and 0 <= box.y0 < box.y1 <= fig.bbox.height
 
 
+def test_a_label_longer_than_a_panel_stays_inside_the_figure(results_dir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    results = [result for result in load_results([results_dir]) if result["task"] == "M3"]
+    long = "demodice@discriminator_gradient_penalty=0.0@gamma=0.999@learning_rate=3.0e-5"  # wider than one panel
+    fig = curves_figure([*results, *({**r, "label": long, "run_dir": f"{r['run_dir']}/long"} for r in results)])
+    fig.canvas.draw()
+    box = fig.legends[0].get_window_extent()
+    plt.close(fig)
+    assert 0 <= box.x0 < box.x1 <= fig.bbox.width
+
+
 def test_the_title_stays_above_every_panel_of_a_many_row_figure(results_dir: Path) -> None:
     """With 5 rows of panels (the reproduction grid's), tight_layout alone let the suptitle overlap the first titles."""
     import matplotlib.pyplot as plt

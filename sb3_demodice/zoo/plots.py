@@ -136,12 +136,14 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
     styles = {label: (plt.get_cmap("tab10")(i % 10), dashes[i // 10 % 3]) for i, label in enumerate(labels)}
     cols = min(len(panels), 4)
     rows = -(-len(panels) // cols)
-    # the legend gets as many columns as its longest label allows, and the figure grows by its rows
+    # the legend gets as many columns as its longest label allows, and the figure grows by its rows (and widens to
+    # the longest label where one column would not fit)
     entry = LEGEND_ENTRY_INCHES + LEGEND_INCHES_PER_CHAR * max(map(len, labels))
-    ncol = max(1, min(len(labels), 5, int(4.2 * cols / entry)))
+    width = max(4.2 * cols, entry + 0.3)
+    ncol = max(1, min(len(labels), 5, int(width / entry)))
     legend_height = LEGEND_INCHES_PER_ROW * -(-len(labels) // ncol) + 0.15
     height = 3.3 * rows + 0.6 + legend_height
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, height), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(width, height), squeeze=False, sharey=True)
     for index, (ax, ((env, task), lines)) in enumerate(zip(axes.flat, panels.items(), strict=False)):
         seeds = sorted({len(runs) for runs in lines.values()})
         for label, runs in sorted(lines.items()):
