@@ -66,6 +66,7 @@ VARIANTS: dict[str, Callable[[str], str]] = {
     "penalty=0,gamma=1-1/T": lambda env: f"@discriminator_gradient_penalty=0.0@gamma={horizon_gamma(env)}",
     "action-scaled c": lambda env: "@discriminator_action_input=scaled",
     "BC on D^E": lambda env: "@expert_bc_coef=1.0",
+    "penalty=0.1,BC on D^E": lambda env: "@discriminator_gradient_penalty=0.1@expert_bc_coef=1.0",
     "penalty=0,gamma=1-1/T,BC on D^E": lambda env: (
         f"@discriminator_gradient_penalty=0.0@gamma={horizon_gamma(env)}@expert_bc_coef=1.0"
     ),

@@ -38,6 +38,9 @@ def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
     bc_term = "demodice@discriminator_gradient_penalty=0.0@gamma=0.999@expert_bc_coef=1.0"
     assert ("HalfCheetah-v5", "M3", bc_term) in algos
     assert claim.variant_label(bc_term, "HalfCheetah-v5") == "demodice (penalty=0,gamma=1-1/T,BC on D^E)"
+    official_bc = "demodice@discriminator_gradient_penalty=0.1@expert_bc_coef=1.0"
+    assert ("Pendulum-v1", "M3", official_bc) in algos
+    assert claim.variant_label(official_bc, "Pendulum-v1") == "demodice (penalty=0.1,BC on D^E)"
     assert claim.variant_label(f"demodice@{claim.WIDE}", "HalfCheetah-v5") == "demodice ([256, 256])"
     wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
     assert sum(claim.WIDE in s.algo for s in wide) == 3
