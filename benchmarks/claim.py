@@ -16,6 +16,7 @@ skipped: it resumes where it stopped); the seeds of a cell train as one batched 
     python benchmarks/claim.py --envs Pendulum-v1 --tasks M3  # a part of the grid (resumable)
     python benchmarks/claim.py --table                        # claim.md + budget.png from the results
     python benchmarks/claim.py --table --results-dir A --also B  # the same for other folders, written into A
+    python benchmarks/claim.py --table --budgets 100k,150k,200k  # the claim table at other budgets
 """
 
 from __future__ import annotations
@@ -157,6 +158,26 @@ def score_at(result: dict[str, Any], budget: int, last_k: int = LAST_K) -> float
 Stat = tuple[float, float, int]
 
 
+def parse_budgets(text: str) -> tuple[int, ...]:
+    """Budgets from ``"20k,150k,1e6,50000"`` (gradient steps, k for thousands), ascending, without repeats."""
+    budgets = set()
+    for item in filter(None, (part.strip().lower() for part in text.split(","))):
+        try:
+            steps = float(item[:-1]) * 1000 if item.endswith("k") else float(item)
+        except ValueError:
+            raise ValueError(
+                f"--budgets: {item!r} is not a number of gradient steps; write e.g. 150k, 150000 or 1e6."
+            ) from None
+        if steps <= 0 or steps % 1000:
+            raise ValueError(
+                f"--budgets: {item!r} is not a positive multiple of 1000 gradient steps (the table names them in k)."
+            )
+        budgets.add(int(steps))
+    if not budgets:
+        raise ValueError("--budgets: no budget given; write e.g. --budgets 50k,100k,300k.")
+    return tuple(sorted(budgets))
+
+
 def cell_stat(runs: list[dict[str, Any]], budget: int) -> Stat | None:
     """(mean, s.e., n) over the seeds that reached ``budget``; None if none did."""
     scores = [s for s in (score_at(run, budget) for run in runs) if s is not None]
@@ -217,14 +238,15 @@ def best_bc(labels: dict[str, list[dict[str, Any]]], budget: int) -> tuple[Stat,
     return max(bcs, key=lambda item: item[0][0], default=None)
 
 
-def claim_table(results: list[dict[str, Any]], task: str = "M3") -> str:
-    """Per env and budget: DemoDICE (paper settings) and its variants vs the best BC(beta), ISW-BC, ValueDICE, BCND."""
+def claim_table(results: list[dict[str, Any]], task: str = "M3", budgets: Sequence[int] = CHECKPOINTS) -> str:
+    """Per env and each of ``budgets``: DemoDICE (paper settings) and its variants vs the best BC(beta), ISW-BC,
+    ValueDICE, BCND."""
     cells = cells_of(results, task)
     header = "| env | budget | DemoDICE | best BC(beta) | ISW-BC | ValueDICE | BCND | claim | DemoDICE variants |"
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for env in sorted(cells):
         labels = cells[env]
-        for budget in CHECKPOINTS:
+        for budget in budgets:
             demodice = cell_stat(labels.get("demodice", []), budget)
             best = best_bc(labels, budget)
             others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
@@ -289,16 +311,17 @@ def summary_table(results: list[dict[str, Any]], budget: int = SUMMARY_BUDGET, t
     return "\n".join(lines)
 
 
-def write_outputs(results_dir: Path, also: Sequence[Path] = ()) -> None:
-    """claim.md (the claim table on M3 and M1) and budget.png (every cell's curves) in ``results_dir``, from its runs
-    and those in the folders ``also`` (the README's and docs' tables are updated from the published folder alone)."""
+def write_outputs(results_dir: Path, also: Sequence[Path] = (), budgets: Sequence[int] = CHECKPOINTS) -> None:
+    """claim.md (the claim table on M3 and M1 at ``budgets``) and budget.png (every cell's curves) in ``results_dir``,
+    from its runs and those in the folders ``also`` (the README's and docs' tables are updated from the published
+    folder alone)."""
     from sb3_demodice.zoo.plots import load_results, plot_curves
 
     results = load_results([results_dir, *also])
     for result in results:
         result["label"] = variant_label(result.get("label", result["algo"]), result["env"])
     tasks = [task for task in ("M3", "M1") if any(result["task"] == task for result in results)]
-    text = "\n\n".join(f"### {task}\n\n{claim_table(results, task)}" for task in tasks)
+    text = "\n\n".join(f"### {task}\n\n{claim_table(results, task, budgets)}" for task in tasks)
     note = (
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
         "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
@@ -339,9 +362,18 @@ def main() -> None:
     parser.add_argument("--standalone", action="store_true", help="one run per seed instead of one batched run per cell")
     parser.add_argument("--plan", action="store_true", help="print the compute plan; run nothing")
     parser.add_argument("--table", action="store_true", help="only rebuild claim.md and budget.png from the JSON")
+    parser.add_argument(
+        "--budgets",
+        default=",".join(f"{budget // 1000}k" for budget in CHECKPOINTS),
+        help="the claim table's budgets, e.g. 50k,150k,1e6 (default: %(default)s)",
+    )
     args = parser.parse_args()
+    try:
+        budgets = parse_budgets(args.budgets)
+    except ValueError as error:
+        parser.error(str(error))
     if args.table:
-        write_outputs(args.results_dir, args.also)
+        write_outputs(args.results_dir, args.also, budgets)
         return
     grid = build_grid(args.envs.split(","), args.tasks.split(","), parse_seeds(args.seeds), args.wide)
     if args.algos:
@@ -356,7 +388,7 @@ def main() -> None:
     sweep = Sweep(grid, args.results_dir, args.log_folder)
     written = run_sweep(sweep, workers=args.workers, batched=not args.standalone)
     print(f"{len(written)} runs done, {len(sweep.skipped)} skipped (finished before); results in {args.results_dir}")
-    write_outputs(args.results_dir)
+    write_outputs(args.results_dir, budgets=budgets)
 
 
 if __name__ == "__main__":

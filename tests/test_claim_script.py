@@ -76,6 +76,19 @@ def test_claim_table_verdicts(claim: ModuleType) -> None:
     assert ("Pendulum-v1", "300k") not in rows  # no run reached it
 
 
+def test_claim_table_at_the_budgets_asked_for(claim: ModuleType) -> None:
+    assert claim.parse_budgets("150k, 50000,1e6,150k,") == (50_000, 150_000, 1_000_000)
+    for bad, why in (("15.5k", "multiple of 1000"), ("ten", "not a number"), ("-50k", "multiple of 1000"), (",", "no budget")):
+        with pytest.raises(ValueError, match=why):
+            claim.parse_budgets(bad)
+    results = [
+        *(result("Pendulum-v1", "demodice", s, [90.0] * 15) for s in range(2)),
+        *(result("Pendulum-v1", "bc@beta=0", s, [40.0] * 15) for s in range(2)),
+    ]
+    budgets = [line.split("|")[2].strip() for line in claim.claim_table(results, budgets=(150_000, 200_000)).splitlines()[2:]]
+    assert budgets == ["150k"]  # no run reached 200k
+
+
 def test_readme_summary_shows_both_settings_and_their_verdicts(claim: ModuleType) -> None:
     results = [
         *(result("HalfCheetah-v5", "demodice", s, [5.0] * 3) for s in range(3)),
