@@ -252,7 +252,8 @@ def claim_table(results: list[dict[str, Any]], task: str = "M3", budgets: Sequen
             others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
             bc_fails = best[0] if best is not None and best[0][0] < 60 else None  # then each variant gets a verdict
             variants = [
-                f"{label[len('demodice (') : -1]} {stat[0]:.1f}" + (f" ({verdict(stat, bc_fails)})" if bc_fails else "")
+                f"{label[len('demodice (') : -1]} {stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]}"
+                + (f", {verdict(stat, bc_fails)})" if bc_fails else ")")
                 for label, runs in sorted(labels.items())
                 if label.startswith("demodice (") and (stat := cell_stat(runs, budget))
             ]
@@ -326,7 +327,7 @@ def write_outputs(results_dir: Path, also: Sequence[Path] = (), budgets: Sequenc
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
         "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
     )
-    variants_note = " Where it is below 60, each DemoDICE variant's verdict by the same rule is in brackets."
+    variants_note = " Where it is below 60, each DemoDICE variant's verdict by the same rule is in its brackets."
     write_text_whole(results_dir / "claim.md", f"{text}\n\n{note}{variants_note}\n")
     figure = plot_curves(results, results_dir / "budget.png", "Normalized score against gradient steps (v2 grid)")
     long_env = LONG_CELL[0]  # the budget study's env alone, its curves readable at full length

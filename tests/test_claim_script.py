@@ -71,8 +71,8 @@ def test_claim_table_verdicts(claim: ModuleType) -> None:
     assert "| BC does not fail |" in rows["Reacher-v5", "100k"]
     assert ("Hopper-v5", "20k") in rows and ("Hopper-v5", "30k") in rows  # the earlier grid's budgets
     hopper = rows["Hopper-v5", "50k"]
-    assert "| fails |" in hopper and "penalty=0 95.0 (holds)" in hopper  # BC fails there: the variant's own verdict
-    assert "(holds)" not in rows["Reacher-v5", "100k"] and "(fails)" not in rows["Reacher-v5", "100k"]
+    assert "| fails |" in hopper and "penalty=0 95.0 ± 0.0 (n=2, holds)" in hopper  # BC fails: the variant's own verdict
+    assert "holds)" not in rows["Reacher-v5", "100k"] and "fails)" not in rows["Reacher-v5", "100k"]
     assert ("Pendulum-v1", "300k") not in rows  # no run reached it
 
 
