@@ -196,8 +196,9 @@ def verdict(demodice: Stat | None, best_bc: Stat | None) -> str:
     return "holds" if demodice[0] >= 80 and demodice[0] >= best_bc[0] + 20 else "fails"
 
 
-def _fmt(stat: Stat | None) -> str:
-    return "-" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]})"
+def _fmt(stat: Stat | None, remark: str = "") -> str:
+    """``mean ± s.e. (n=k)``, with ``remark`` inside the brackets after the count (``(n=5, holds)``); "-" for None."""
+    return "-" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]}{f', {remark}' if remark else ''})"
 
 
 def data_of(result: dict[str, Any]) -> tuple[str, str] | None:
@@ -252,8 +253,7 @@ def claim_table(results: list[dict[str, Any]], task: str = "M3", budgets: Sequen
             others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
             bc_fails = best[0] if best is not None and best[0][0] < 60 else None  # then each variant gets a verdict
             variants = [
-                f"{label[len('demodice (') : -1]} {stat[0]:.1f} ± {stat[1]:.1f} (n={stat[2]}"
-                + (f", {verdict(stat, bc_fails)})" if bc_fails else ")")
+                f"{label[len('demodice (') : -1]} {_fmt(stat, verdict(stat, bc_fails) if bc_fails else '')}"
                 for label, runs in sorted(labels.items())
                 if label.startswith("demodice (") and (stat := cell_stat(runs, budget))
             ]
