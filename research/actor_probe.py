@@ -81,12 +81,17 @@ def data_figures(model: DemoDICE) -> dict[str, float]:
     }
 
 
-def rollout_figures(model: DemoDICE, env_id: str, episodes: int, kick: int) -> dict[str, Any]:
-    """Deterministic, sampled and kicked episodes from env seed 0's start states (see the module docstring)."""
-    out: dict[str, Any] = {key: [] for key in ("returns", "sampled_returns", "kicked_returns")}
+ROLLOUT_MODES = ("deterministic", "sampled", "kicked")
+
+
+def rollout_figures(
+    model: DemoDICE, env_id: str, episodes: int, kick: int, modes: tuple[str, ...] = ROLLOUT_MODES
+) -> dict[str, Any]:
+    """Deterministic, sampled and kicked episodes (those of ``modes``) from env seeds 0, 1, ... (the module docstring)."""
+    out: dict[str, Any] = {{"deterministic": "returns"}.get(mode, f"{mode}_returns"): [] for mode in modes}
     out.update({key: [] for key in ("max_abs_pitch", "first_flip_step", "rollout_saturated")})
     env = gym.make(env_id)
-    for mode in ("deterministic", "sampled", "kicked"):
+    for mode in modes:
         th.manual_seed(0)
         for episode in range(episodes):
             obs, _ = env.reset(seed=episode)

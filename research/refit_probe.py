@@ -1,0 +1,288 @@
+"""Why a DemoDICE actor falls on HalfCheetah-v5: fresh actors trained on a saved model's own weights, with and without
+the weight it puts on non-expert rows.
+
+For each ``--checkpoint`` (a model of ``research/claim_cells.py --checkpoints``, tasks built with task seed 0), the
+saved critic (c and nu) is frozen and Eq. 20's advantage r + gamma nu(s') - nu(s) is read once on every union row.
+Then, for each ``--refit`` kind, the actor is re-initialised (``th.manual_seed`` of the run's seed, every layer's own
+init, log-std 0) and trained for ``--steps`` Adam steps at the run's learning rate on uniform union batches of the
+run's batch size, each batch's loss Eq. 20's (weights exp(adv / (1 + alpha)) normalised within the batch):
+
+- ``eq20``: the saved weights as they are (DemoDICE's actor step, the critic frozen at its final state);
+- ``eq20-expert``: the same weights with the non-expert rows' set to 0 (labels a DemoDICE user does not have): the
+  weight's concentration among expert rows kept, its leak onto non-expert rows removed;
+- ``expert``: equal weights on the expert rows, 0 elsewhere (BC on every expert row of D^U, the oracle's cloning);
+- ``eq20-std-head``: the saved weights as they are, on an actor whose log-std is a head of the network (the official
+  code's and SAC's actor, ``state_dependent_std=True``) instead of one vector: whether a state's std can take up the
+  non-expert actions' pull instead of the mean;
+- ``eq20-sharp``: the saved weights squared (exp(2 adv / (1 + alpha)), no labels): whether sharper weights, which
+  cut the non-expert rows' share without telling them apart, do what the mask does. A screen on saved weights, not
+  a measured option.
+
+If ``eq20`` falls as the saved actor does and ``eq20-expert`` does not, the falls come from the non-expert rows'
+weight; if both fall and ``expert`` does not, from where the weight sits among expert rows; if all three fall, from
+the cloning itself. Reported at each of ``--eval-at`` (and for the saved actor, as ``saved``): ``returns`` of
+``--episodes`` deterministic episodes from env seeds 0, 1, ..., their ``max_abs_pitch`` (torso, ``obs[1]``),
+``score`` (their mean normalized score against the expert dataset's reference, as the claim's), ``running``
+(episodes above 6,000: the expert's gait held to the end) and ``batch_non_expert_share`` (the mean share of a
+batch's weight on non-expert rows over the refit's batches so far). Once per checkpoint, as ``leak``: where the saved
+weights' non-expert share sits, by step of the episode and (HalfCheetah) on tipped states (:func:`leak_figures`).
+
+    MINARI_DATASETS_PATH=... python -m research.refit_probe --checkpoint A.zip --steps 300000 --eval-at 100000,300000
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from research.absorbing_probe import steps_in_episode, union_weights
+from research.actor_probe import rollout_figures
+from research.weights_probe import mean_pull
+from sb3_demodice import DemoDICE
+from sb3_demodice.common.losses import self_normalized_weights, weighted_log_likelihood
+from sb3_demodice.common.policies import SquashedGaussianActor
+from sb3_demodice.data.storage import dataset_id
+from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.data.transitions import SOURCE_EXPERT
+from sb3_demodice.files import whole_file, write_text_whole
+
+RESULTS = Path(__file__).parent / "results" / "refit_probe.json"
+REFITS = ("eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp")
+#: A HalfCheetah-v5 episode above this return ran the expert's gait to the end (the expert's episodes score ~6,700).
+RUNNING = 6000.0
+
+
+def reinitialise(actor: nn.Module, seed: int) -> None:
+    """Every layer of ``actor`` back to its own initialisation under ``th.manual_seed(seed)``, a log-std vector to 0."""
+    th.manual_seed(seed)
+    for module in actor.modules():
+        if isinstance(module, nn.Linear):
+            module.reset_parameters()
+    for name, parameter in actor.named_parameters(recurse=False):
+        if name == "log_std":
+            nn.init.zeros_(parameter)
+
+
+def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str) -> th.Tensor:
+    """The scores each union row's weight exponentiates, adv / (1 + alpha) already applied: (N,), (N,) bool -> (N,).
+
+    ``eq20`` (and ``eq20-std-head``) keeps them, ``eq20-expert`` sets the non-expert rows' to -inf, ``expert`` gives 0
+    on expert rows, -inf elsewhere (a batch's weights are then uniform over its expert rows), ``eq20-sharp`` doubles
+    them (squares the weights).
+    """
+    if kind in ("eq20", "eq20-std-head"):
+        return adv
+    if kind == "eq20-expert":
+        return th.where(expert, adv, -th.inf)
+    if kind == "expert":
+        return th.where(expert, 0.0, -th.inf)
+    if kind == "eq20-sharp":
+        return 2.0 * adv
+    raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
+
+
+def leak_figures(model: DemoDICE, env_id: str, batches: int = 500) -> dict[str, float]:
+    """Where Eq. 20's weight on non-expert rows sits, in the quantity the actor sees: over ``batches`` uniform union
+    batches, the mean share of a batch's weight (normalised within it) held by non-expert rows at steps 0-9, 10-99
+    and 100+ of their episode, and, on HalfCheetah, by non-expert rows whose torso is tipped past 1 rad (``obs[1]``);
+    ``non_expert`` by all of them, and ``non_expert_mean_pull`` their share of the pull on the saved actor's mean
+    (:func:`research.weights_probe.mean_pull`: a row pulls as w |a - mean| / std^2, so a non-expert action far from
+    the mean pulls harder than its weight); ``*_rows``: each group's share of the union's rows.
+    """
+    union, buffer = model.union_data, model.union_buffer
+    scores = th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
+    n = len(union)
+    pad = np.zeros(len(buffer) - n, dtype=bool)  # the appended absorbing rows belong to no group
+    step = steps_in_episode(union.episode_ids)
+    non_expert = union.source != SOURCE_EXPERT
+    groups = {
+        "non_expert_t0_9": non_expert & (step < 10),
+        "non_expert_t10_99": non_expert & (step >= 10) & (step < 100),
+        "non_expert_t100_": non_expert & (step >= 100),
+    }
+    if env_id.startswith("HalfCheetah"):
+        groups["non_expert_tipped"] = non_expert & (np.abs(union.observations[:, 1]) > 1.0)
+    masks = {name: th.as_tensor(np.r_[mask, pad]) for name, mask in groups.items()}
+    shares = dict.fromkeys([*groups, "non_expert", "non_expert_mean_pull"], 0.0)
+    every_non_expert = th.as_tensor(np.r_[non_expert, pad])
+    generator = th.Generator().manual_seed(0)
+    for _ in range(batches):
+        idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
+        weights = self_normalized_weights(scores[idx]) / model.batch_size
+        for name, mask in masks.items():
+            shares[name] += float(weights[mask[idx]].sum()) / batches
+        pull = mean_pull(model, idx, weights.numpy())
+        shares["non_expert"] += float(weights[every_non_expert[idx]].sum()) / batches
+        shares["non_expert_mean_pull"] += float(pull[every_non_expert[idx].numpy()].sum() / pull.sum()) / batches
+    rows = {f"{name}_rows": round(float(mask.mean()), 4) for name, mask in groups.items()}
+    return {**{name: round(share, 4) for name, share in shares.items()}, **rows}
+
+
+def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
+    """Deterministic episodes from env seeds 0..episodes-1: returns, pitch, score and the running count."""
+    rolled = rollout_figures(model, env_id, episodes, kick=0, modes=("deterministic",))
+    returns = np.asarray(rolled["returns"])
+    return {
+        "returns": rolled["returns"],
+        "max_abs_pitch": rolled["max_abs_pitch"],
+        "score": round(float(normalized_score(dataset_id(env_id, "expert"), returns).mean()), 1),  # the claim's reference
+        "running": int((returns > RUNNING).sum()),
+    }
+
+
+def refit(model: DemoDICE, kind: str, steps: int, eval_at: list[int], env_id: str, episodes: int) -> dict[str, Any]:
+    """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``."""
+    buffer, policy = model.union_buffer, model.policy
+    saved_actor = policy.actor
+    if kind == "eq20-std-head":  # predict() reads policy.actor: the new actor stands in for this kind only
+        policy.actor = SquashedGaussianActor(
+            policy.net_obs_dim, policy.action_dim, policy.net_arch["pi"], policy.activation_fn, True
+        )
+    actor = policy.actor
+    adv = th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
+    scores = refit_scores(adv, buffer.rows(th.arange(len(buffer))).source == SOURCE_EXPERT, kind)
+    seed = 0 if model.seed is None else model.seed
+    reinitialise(actor, seed)
+    optimizer = th.optim.Adam(actor.parameters(), lr=model.learning_rate if isinstance(model.learning_rate, float) else 3e-4)
+    generator = th.Generator().manual_seed(seed)
+    out: dict[str, Any] = {}
+    non_expert_share, start = 0.0, time.perf_counter()
+    for step in range(1, steps + 1):
+        idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
+        while th.isinf(scores[idx]).all():  # no row of this batch has weight (only with the masked kinds): draw again
+            idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
+        batch_scores, batch = scores[idx], buffer.rows(idx)
+        weights = self_normalized_weights(batch_scores)
+        non_expert_share += float(weights[batch.source != SOURCE_EXPERT].sum()) / len(weights)
+        loss = weighted_log_likelihood(actor.log_prob(batch.observations, batch.actions), weights)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step in eval_at:
+            figures = {**evaluate(model, env_id, episodes), "batch_non_expert_share": round(non_expert_share / step, 4)}
+            out[str(step)] = figures
+            print(
+                json.dumps({"refit": kind, "step": step, "seconds": round(time.perf_counter() - start), **figures}), flush=True
+            )
+    policy.actor = saved_actor
+    return out
+
+
+def merge_row(out: Path, key: str, row: dict[str, Any]) -> None:
+    """Write ``row`` under ``key`` into the JSON ``out``, read again first under a lock on its folder: another process
+    may be adding its rows."""
+    folder = os.open(out.parent, os.O_RDONLY)
+    try:
+        fcntl.flock(folder, fcntl.LOCK_EX)
+        results = json.loads(out.read_text()) if out.exists() else {}
+        results[key] = row
+        write_text_whole(out, json.dumps(results, indent=1))
+    finally:
+        os.close(folder)  # releases the lock
+
+
+#: The figure's bars: the saved actor, then each refit kind, with their colors.
+BARS = {
+    "saved": "tab:gray",
+    "eq20": "tab:red",
+    "eq20-expert": "tab:green",
+    "expert": "tab:blue",
+    "eq20-std-head": "tab:orange",
+    "eq20-sharp": "tab:purple",
+}
+
+
+def plot(results: dict[str, Any], png: Path) -> None:
+    """Episodes running (of each evaluation's episodes) and episodes below 500, per seed and kind: a bar for the mean
+    over a kind's evaluations (the saved actor has one), a dot for each evaluation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted(results.values(), key=lambda row: row["checkpoint"])
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
+    width = 0.8 / len(BARS)
+    for panel, (ax, counted) in enumerate(
+        zip(axes, (lambda r: int(r["running"]), lambda r: sum(x < 500 for x in r["returns"])), strict=True)
+    ):
+        for j, (kind, color) in enumerate(BARS.items()):
+            for i, row in enumerate(rows):
+                if kind not in row:
+                    continue
+                evaluations = [row[kind]] if kind == "saved" else list(row[kind].values())
+                counts = [counted(e) for e in evaluations]
+                x = i + (j - (len(BARS) - 1) / 2) * width
+                ax.bar(
+                    x, np.mean(counts), width, color=color, alpha=0.6, label=kind if i == 0 or kind not in rows[0] else None
+                )
+                ax.plot([x] * len(counts), counts, "o", color=color, markersize=3)
+        ax.set_xticks(range(len(rows)), [f"seed {row['checkpoint'].rsplit('seed', 1)[-1].split('.')[0]}" for row in rows])
+        ax.set_ylabel(
+            ("episodes above 6,000 (running)", "episodes below 500 (fallen)")[panel]
+            + f" of {len(rows[0]['saved']['returns'])}"
+        )
+    handles, labels = axes[0].get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    fig.legend(unique.values(), unique.keys(), loc="lower center", ncol=len(unique), frameon=False)
+    fig.suptitle(
+        "HalfCheetah-v5 M3, penalty 0.1: fresh actors on a saved model's Eq. 20 weights (dots: 100k, 200k, 300k steps)"
+    )
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    with whole_file(png) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--task", default="M3")
+    parser.add_argument("--checkpoint", type=Path, action="append", default=[])
+    parser.add_argument("--refit", default=",".join(REFITS), help=f"comma-separated kinds among {REFITS}")
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--eval-at", default="100000,300000", help="comma-separated steps at which to evaluate")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
+    parser.add_argument("--plot", type=Path, metavar="PNG", help="then draw the JSON's rows (module docstring) here")
+    args = parser.parse_args()
+    kinds = [kind for kind in args.refit.split(",") if kind]  # --refit '': the saved actor's figures only
+    unknown = sorted(set(kinds) - set(REFITS))
+    if unknown:
+        parser.error(f"--refit {','.join(unknown)}: unknown; use some of {','.join(REFITS)}")
+    eval_at = sorted({int(step) for step in args.eval_at.split(",")} | {args.steps})
+    th.set_num_threads(1)
+    if not args.checkpoint and args.plot is None:
+        parser.error("nothing to do: give --checkpoint (a saved model to probe) or --plot (draw the JSON's rows)")
+    expert, imperfect = make_task(args.task, args.env, seed=0) if args.checkpoint else (None, None)
+    for path in args.checkpoint:
+        model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
+        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+        key = f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}"
+        results = json.loads(args.out.read_text()) if args.out.exists() else {}
+        row = results.get(key, {"checkpoint": path.name, "step": model.num_timesteps})
+        if "leak" not in row:
+            row["leak"] = leak_figures(model, args.env)
+            print(json.dumps({"leak": path.name, **row["leak"]}), flush=True)
+        if "saved" not in row:
+            row["saved"] = evaluate(model, args.env, args.episodes)
+            print(json.dumps({"saved": path.name, **row["saved"]}), flush=True)
+        merge_row(args.out, key, row)
+        for kind in kinds:
+            row[kind] = {**row.get(kind, {}), **refit(model, kind, args.steps, eval_at, args.env, args.episodes)}
+            merge_row(args.out, key, row)
+    if args.plot is not None:
+        plot(json.loads(args.out.read_text()), args.plot)
+
+
+if __name__ == "__main__":
+    main()

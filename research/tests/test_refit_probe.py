@@ -1,0 +1,53 @@
+"""research/refit_probe.py: which rows keep their weight in each refit, a re-initialised actor is a fresh one, rows merge."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch as th
+from torch import nn
+
+from research.refit_probe import REFITS, merge_row, refit_scores, reinitialise
+from sb3_demodice.common.losses import self_normalized_weights
+from sb3_demodice.common.policies import SquashedGaussianActor
+
+
+def test_each_refit_keeps_the_weight_its_docstring_says() -> None:
+    adv = th.tensor([0.5, -1.0, 2.0, 0.0])
+    expert = th.tensor([True, False, True, False])
+    assert th.equal(refit_scores(adv, expert, "eq20"), adv)
+    assert th.equal(refit_scores(adv, expert, "eq20-std-head"), adv)  # the same weights, another actor
+    masked = self_normalized_weights(refit_scores(adv, expert, "eq20-expert"))
+    assert th.equal(masked[~expert], th.zeros(2))  # no weight on non-expert rows
+    assert masked[2] / masked[0] == pytest.approx(float(th.exp(th.tensor(1.5))))  # the expert rows' ratio is Eq. 20's
+    assert th.equal(self_normalized_weights(refit_scores(adv, expert, "expert")), th.tensor([2.0, 0.0, 2.0, 0.0]))
+    assert th.equal(refit_scores(adv, expert, "eq20-sharp"), 2 * adv)
+    assert set(REFITS) == {"eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp"}
+    with pytest.raises(ValueError, match="unknown refit kind"):
+        refit_scores(adv, expert, "uniform")
+
+
+def test_reinitialise_gives_the_same_fresh_actor_whatever_it_learned() -> None:
+    actors = [SquashedGaussianActor(3, 2, [8, 8], nn.ReLU, state_dependent_std=False) for _ in range(2)]
+    with th.no_grad():  # one of them "trained": every parameter moved, log-std too
+        for parameter in actors[0].parameters():
+            parameter.add_(1.0)
+    for actor in actors:
+        reinitialise(actor, seed=3)
+    for a, b in zip(actors[0].parameters(), actors[1].parameters(), strict=True):
+        assert th.equal(a, b)
+    log_std = actors[0].log_std
+    assert isinstance(log_std, nn.Parameter) and th.equal(log_std, th.zeros(2))
+    other = SquashedGaussianActor(3, 2, [8, 8], nn.ReLU, state_dependent_std=False)
+    reinitialise(other, seed=4)
+    assert not th.equal(other.mu.weight, actors[0].mu.weight)
+
+
+def test_merge_row_keeps_the_rows_other_processes_wrote(tmp_path: Path) -> None:
+    out = tmp_path / "refit.json"
+    merge_row(out, "a", {"saved": 1})
+    merge_row(out, "b", {"saved": 2})
+    merge_row(out, "a", {"saved": 3})  # a row is replaced whole, the others stay
+    assert json.loads(out.read_text()) == {"a": {"saved": 3}, "b": {"saved": 2}}
