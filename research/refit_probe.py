@@ -90,16 +90,21 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str) -> th.Tensor:
     raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
 
 
-def leak_figures(model: DemoDICE, env_id: str, batches: int = 500) -> dict[str, float]:
+def eq20_scores(model: DemoDICE) -> th.Tensor:
+    """Eq. 20's adv / (1 + alpha) on every union buffer row (size,), from the saved critic: one pass, read once per model."""
+    return th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
+
+
+def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int = 500) -> dict[str, float]:
     """Where Eq. 20's weight on non-expert rows sits, in the quantity the actor sees: over ``batches`` uniform union
     batches, the mean share of a batch's weight (normalised within it) held by non-expert rows at steps 0-9, 10-99
     and 100+ of their episode, and, on HalfCheetah, by non-expert rows whose torso is tipped past 1 rad (``obs[1]``);
     ``non_expert`` by all of them, and ``non_expert_mean_pull`` their share of the pull on the saved actor's mean
     (:func:`research.weights_probe.mean_pull`: a row pulls as w |a - mean| / std^2, so a non-expert action far from
-    the mean pulls harder than its weight); ``*_rows``: each group's share of the union's rows.
+    the mean pulls harder than its weight); ``*_rows``: each group's share of the union's rows. ``scores``: (size,)
+    from :func:`eq20_scores`.
     """
     union, buffer = model.union_data, model.union_buffer
-    scores = th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
     n = len(union)
     pad = np.zeros(len(buffer) - n, dtype=bool)  # the appended absorbing rows belong to no group
     step = steps_in_episode(union.episode_ids)
@@ -113,7 +118,7 @@ def leak_figures(model: DemoDICE, env_id: str, batches: int = 500) -> dict[str, 
         groups["non_expert_tipped"] = non_expert & (np.abs(union.observations[:, 1]) > 1.0)
     masks = {name: th.as_tensor(np.r_[mask, pad]) for name, mask in groups.items()}
     shares = dict.fromkeys([*groups, "non_expert", "non_expert_mean_pull"], 0.0)
-    every_non_expert = th.as_tensor(np.r_[non_expert, pad])
+    every_non_expert = buffer.source != SOURCE_EXPERT  # as the refits count it, an absorbing row by its episode
     generator = th.Generator().manual_seed(0)
     for _ in range(batches):
         idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
@@ -139,8 +144,13 @@ def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
     }
 
 
-def refit(model: DemoDICE, kind: str, steps: int, eval_at: list[int], env_id: str, episodes: int) -> dict[str, Any]:
-    """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``."""
+def refit(
+    model: DemoDICE, adv: th.Tensor, expert: th.Tensor, kind: str, steps: int, eval_at: list[int], env_id: str, episodes: int
+) -> dict[str, Any]:
+    """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``.
+
+    ``adv`` (size,): :func:`eq20_scores`; ``expert`` (size,) bool: the union buffer's expert-labelled rows.
+    """
     buffer, policy = model.union_buffer, model.policy
     saved_actor = policy.actor
     if kind == "eq20-std-head":  # predict() reads policy.actor: the new actor stands in for this kind only
@@ -148,11 +158,10 @@ def refit(model: DemoDICE, kind: str, steps: int, eval_at: list[int], env_id: st
             policy.net_obs_dim, policy.action_dim, policy.net_arch["pi"], policy.activation_fn, True
         )
     actor = policy.actor
-    adv = th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
-    scores = refit_scores(adv, buffer.rows(th.arange(len(buffer))).source == SOURCE_EXPERT, kind)
+    scores = refit_scores(adv, expert, kind)
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
-    optimizer = th.optim.Adam(actor.parameters(), lr=model.learning_rate if isinstance(model.learning_rate, float) else 3e-4)
+    optimizer = th.optim.Adam(actor.parameters(), lr=model.actor_lr_schedule(1.0))  # the run's actor learning rate
     generator = th.Generator().manual_seed(seed)
     out: dict[str, Any] = {}
     non_expert_share, start = 0.0, time.perf_counter()
@@ -270,15 +279,19 @@ def main() -> None:
         key = f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}"
         results = json.loads(args.out.read_text()) if args.out.exists() else {}
         row = results.get(key, {"checkpoint": path.name, "step": model.num_timesteps})
+        adv, expert_rows = eq20_scores(model), model.union_buffer.source == SOURCE_EXPERT
         if "leak" not in row:
-            row["leak"] = leak_figures(model, args.env)
+            row["leak"] = leak_figures(model, adv, args.env)
             print(json.dumps({"leak": path.name, **row["leak"]}), flush=True)
         if "saved" not in row:
             row["saved"] = evaluate(model, args.env, args.episodes)
             print(json.dumps({"saved": path.name, **row["saved"]}), flush=True)
         merge_row(args.out, key, row)
         for kind in kinds:
-            row[kind] = {**row.get(kind, {}), **refit(model, kind, args.steps, eval_at, args.env, args.episodes)}
+            row[kind] = {
+                **row.get(kind, {}),
+                **refit(model, adv, expert_rows, kind, args.steps, eval_at, args.env, args.episodes),
+            }
             merge_row(args.out, key, row)
     if args.plot is not None:
         plot(json.loads(args.out.read_text()), args.plot)
