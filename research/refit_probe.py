@@ -16,7 +16,11 @@ run's batch size, each batch's loss Eq. 20's (weights exp(adv / (1 + alpha)) nor
   non-expert actions' pull instead of the mean;
 - ``eq20-sharp``: the saved weights squared (exp(2 adv / (1 + alpha)), no labels): whether sharper weights, which
   cut the non-expert rows' share without telling them apart, do what the mask does. A screen on saved weights, not
-  a measured option.
+  a measured option;
+- ``eq20-episodes``: the saved weights on the rows of the episodes that
+  :func:`~sb3_demodice.demodice.demodice.split_episodes` keeps (the upper of two groups of episode-mean scores, no
+  labels), 0 elsewhere: whether telling episodes apart by their own mean weight does what the mask does. The row's
+  ``split`` says how many expert and non-expert episodes it kept.
 
 If ``eq20`` falls as the saved actor does and ``eq20-expert`` does not, the falls come from the non-expert rows'
 weight; if both fall and ``expert`` does not, from where the weight sits among expert rows; if all three fall, from
@@ -53,10 +57,11 @@ from sb3_demodice.common.policies import SquashedGaussianActor
 from sb3_demodice.data.storage import dataset_id
 from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.data.transitions import SOURCE_EXPERT
+from sb3_demodice.demodice.demodice import split_episodes
 from sb3_demodice.files import whole_file, write_text_whole
 
 RESULTS = Path(__file__).parent / "results" / "refit_probe.json"
-REFITS = ("eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp")
+REFITS = ("eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp", "eq20-episodes")
 #: A HalfCheetah-v5 episode above this return ran the expert's gait to the end (the expert's episodes score ~6,700).
 RUNNING = 6000.0
 
@@ -72,12 +77,13 @@ def reinitialise(actor: nn.Module, seed: int) -> None:
             nn.init.zeros_(parameter)
 
 
-def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str) -> th.Tensor:
-    """The scores each union row's weight exponentiates, adv / (1 + alpha) already applied: (N,), (N,) bool -> (N,).
+def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor) -> th.Tensor:
+    """The scores each union row's weight exponentiates, adv / (1 + alpha) already applied: (N,), (N,) bool,
+    kind, (N,) bool -> (N,).
 
     ``eq20`` (and ``eq20-std-head``) keeps them, ``eq20-expert`` sets the non-expert rows' to -inf, ``expert`` gives 0
     on expert rows, -inf elsewhere (a batch's weights are then uniform over its expert rows), ``eq20-sharp`` doubles
-    them (squares the weights).
+    them (squares the weights), ``eq20-episodes`` sets to -inf those of the rows not ``kept`` (:func:`split_rows`).
     """
     if kind in ("eq20", "eq20-std-head"):
         return adv
@@ -87,12 +93,34 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str) -> th.Tensor:
         return th.where(expert, 0.0, -th.inf)
     if kind == "eq20-sharp":
         return 2.0 * adv
+    if kind == "eq20-episodes":
+        return th.where(kept, adv, -th.inf)
     raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
 
 
 def eq20_scores(model: DemoDICE) -> th.Tensor:
     """Eq. 20's adv / (1 + alpha) on every union buffer row (size,), from the saved critic: one pass, read once per model."""
     return th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
+
+
+def split_rows(model: DemoDICE, scores: th.Tensor) -> tuple[th.Tensor, dict[str, int]]:
+    """:func:`split_episodes` on the union buffer's rows: (size,) scores from :func:`eq20_scores` -> (the kept rows
+    (size,) bool, how many expert and non-expert episodes of the union it kept, of how many)."""
+    buffer, union = model.union_buffer, model.union_data
+    kept = split_episodes(scores.numpy(), buffer.episode_ids)
+    n = len(union)
+    episodes, first = np.unique(union.episode_ids, return_index=True)
+    expert_episode = union.source[first] == SOURCE_EXPERT
+    kept_episode = np.zeros(episodes.max() + 1, dtype=bool)
+    kept_episode[union.episode_ids[kept[:n]]] = True
+    kept_episode = kept_episode[episodes]
+    figures = {
+        "expert_kept": int((kept_episode & expert_episode).sum()),
+        "expert_episodes": int(expert_episode.sum()),
+        "non_expert_kept": int((kept_episode & ~expert_episode).sum()),
+        "non_expert_episodes": int((~expert_episode).sum()),
+    }
+    return th.as_tensor(kept), figures
 
 
 def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int = 500) -> dict[str, float]:
@@ -145,11 +173,19 @@ def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
 
 
 def refit(
-    model: DemoDICE, adv: th.Tensor, expert: th.Tensor, kind: str, steps: int, eval_at: list[int], env_id: str, episodes: int
+    model: DemoDICE,
+    adv: th.Tensor,
+    masks: tuple[th.Tensor, th.Tensor],
+    kind: str,
+    steps: int,
+    eval_at: list[int],
+    env_id: str,
+    episodes: int,
 ) -> dict[str, Any]:
     """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``.
 
-    ``adv`` (size,): :func:`eq20_scores`; ``expert`` (size,) bool: the union buffer's expert-labelled rows.
+    ``adv`` (size,): :func:`eq20_scores`; ``masks``: the union buffer's expert-labelled rows and the rows
+    :func:`split_rows` keeps, (size,) bool each.
     """
     buffer, policy = model.union_buffer, model.policy
     saved_actor = policy.actor
@@ -158,7 +194,7 @@ def refit(
             policy.net_obs_dim, policy.action_dim, policy.net_arch["pi"], policy.activation_fn, True
         )
     actor = policy.actor
-    scores = refit_scores(adv, expert, kind)
+    scores = refit_scores(adv, masks[0], kind, masks[1])
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
     optimizer = th.optim.Adam(actor.parameters(), lr=model.actor_lr_schedule(1.0))  # the run's actor learning rate
@@ -207,6 +243,7 @@ BARS = {
     "expert": "tab:blue",
     "eq20-std-head": "tab:orange",
     "eq20-sharp": "tab:purple",
+    "eq20-episodes": "tab:olive",
 }
 
 
@@ -280,6 +317,8 @@ def main() -> None:
         results = json.loads(args.out.read_text()) if args.out.exists() else {}
         row = results.get(key, {"checkpoint": path.name, "step": model.num_timesteps})
         adv, expert_rows = eq20_scores(model), model.union_buffer.source == SOURCE_EXPERT
+        kept, row["split"] = split_rows(model, adv)
+        print(json.dumps({"split": path.name, **row["split"]}), flush=True)
         if "leak" not in row:
             row["leak"] = leak_figures(model, adv, args.env)
             print(json.dumps({"leak": path.name, **row["leak"]}), flush=True)
@@ -290,7 +329,7 @@ def main() -> None:
         for kind in kinds:
             row[kind] = {
                 **row.get(kind, {}),
-                **refit(model, adv, expert_rows, kind, args.steps, eval_at, args.env, args.episodes),
+                **refit(model, adv, (expert_rows, kept), kind, args.steps, eval_at, args.env, args.episodes),
             }
             merge_row(args.out, key, row)
     if args.plot is not None:

@@ -21,7 +21,7 @@ import torch as th
 from scipy.optimize import minimize
 from stable_baselines3.common.logger import KVWriter, Logger
 
-from sb3_demodice import DemoDICE, NonFiniteError
+from sb3_demodice import BatchedRuns, DemoDICE, NonFiniteError
 from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
     discriminator_loss,
@@ -37,6 +37,7 @@ from sb3_demodice.demodice.demodice import (
     actor_loss,
     advantage,
     nu_loss_terms,
+    split_episodes,
     weight_source_sums,
 )
 
@@ -390,6 +391,7 @@ def test_defaults_are_table_1(pendulum_datasets: dict[str, str]) -> None:
     assert lrs == {"actor": 3e-5, "nu": 3e-4, "discriminator": 3e-4}
     assert model.policy.net_arch == {"pi": [256, 256], "nu": [256, 256], "disc": [256, 256]}
     assert not model.policy.state_dependent_std and model.expert_bc_coef == 0
+    assert model.episode_split_every == 0  # the paper's Eq. 20 on every union row
     assert model.policy.net_obs_dim == 4  # Pendulum's 3 features and the absorbing flag
 
 
@@ -591,3 +593,62 @@ def test_expert_bc_term_adds_bc_on_the_expert_batch(pendulum_datasets: dict[str,
     th.testing.assert_close(model._log_values["train/expert_nll"][-1], nll.detach())
     with pytest.raises(ValueError, match="expert_bc_coef must be >= 0"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, expert_bc_coef=-1.0)
+
+
+def test_split_episodes_keeps_the_upper_group_of_episode_means() -> None:
+    """Otsu's rule on episode-mean scores, rows counted: the upper group kept, -inf rows left out of a mean, ids any."""
+    ids = np.array([7, 7, 7, 3, 3, 9, 9, 9, 9, 5])
+    scores = np.array([1.0, 2.0, 1.5, -3.0, -np.inf, -2.5, -3.5, -3.0, -3.0, -np.inf])
+    kept = split_episodes(scores, ids)
+    assert kept.tolist() == [True] * 3 + [False] * 7  # episode 5 has no finite row: never kept
+    # counted by rows: one long episode at 0 sides with the short one at 0.2 against a short one at -10
+    kept = split_episodes(np.r_[np.zeros(50), [0.2], [-10.0]], np.r_[np.zeros(50, int), [1], [2]])
+    assert kept.tolist() == [True] * 51 + [False]
+    assert split_episodes(np.zeros(4), np.array([0, 0, 1, 1])).all()  # one mean: nothing to split
+
+
+def test_episode_split_option_masks_the_lower_episodes(pendulum_datasets: dict[str, str]) -> None:
+    """episode_split_every=N: a split at the first actor update and every N after, the actor's weights 0 off it."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    kwargs: dict[str, Any] = {"policy_kwargs": {"net_arch": [32, 32]}, "seed": 0, "batch_size": 64}
+    model = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=3, **kwargs)
+    splits = []
+    original = model._split
+    model._split = lambda: (splits.append(model._n_updates), original())[1]  # type: ignore[method-assign]
+    model.learn(7)
+    assert splits == [0, 3, 6]
+    kept = model._kept_rows
+    assert kept is not None and kept.shape == (len(model.union_buffer),) and 0 < int(kept.sum()) < len(kept)
+    episodes = model.union_buffer.episode_ids
+    assert all(len(set(kept[episodes == e].tolist())) == 1 for e in np.unique(episodes))  # whole episodes
+    batch = model.union_buffer.rows(th.arange(64))
+    adv = th.linspace(-1.0, 1.0, 64)
+    mask = th.arange(64) % 2 == 0
+    model._actor_loss(batch, batch, adv, mask)
+    log_prob = model.policy.actor.log_prob(batch.observations, batch.actions)
+    expected, _ = actor_loss(log_prob, th.where(mask, adv, -math.inf), model.alpha)
+    assert th.isclose(model._log_values["train/actor_loss"][-1], expected)
+    # a batch with no kept row keeps Eq. 20's weights
+    model._actor_loss(batch, batch, adv, th.zeros(64, dtype=th.bool))
+    assert th.isclose(model._log_values["train/actor_loss"][-1], actor_loss(log_prob, adv, model.alpha)[0])
+    with pytest.raises(ValueError, match="episode_split_every must be an int >= 0"):
+        DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=-1)
+    with pytest.raises(ValueError, match="episode_split_every must be an int >= 0"):
+        DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=True)
+    with pytest.raises(ValueError, match="episode_split_every > 0 is not batched"):
+        BatchedRuns([model])
+
+
+def test_episode_split_off_is_the_paper(pendulum_datasets: dict[str, str]) -> None:
+    """episode_split_every=0 draws and trains exactly as before the option existed: the same parameters as a model
+    whose split keeps every row."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    kwargs: dict[str, Any] = {"policy_kwargs": {"net_arch": [32, 32]}, "seed": 0, "batch_size": 64}
+    paper = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **kwargs).learn(5)
+    keep_all = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=2, **kwargs)
+    keep_all._split = lambda: setattr(  # type: ignore[method-assign]
+        keep_all, "_kept_rows", th.ones(len(keep_all.union_buffer), dtype=th.bool)
+    )
+    keep_all.learn(5)
+    for a, b in zip(paper.policy.parameters(), keep_all.policy.parameters(), strict=True):
+        assert th.equal(a, b)

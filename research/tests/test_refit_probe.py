@@ -17,16 +17,18 @@ from sb3_demodice.common.policies import SquashedGaussianActor
 def test_each_refit_keeps_the_weight_its_docstring_says() -> None:
     adv = th.tensor([0.5, -1.0, 2.0, 0.0])
     expert = th.tensor([True, False, True, False])
-    assert th.equal(refit_scores(adv, expert, "eq20"), adv)
-    assert th.equal(refit_scores(adv, expert, "eq20-std-head"), adv)  # the same weights, another actor
-    masked = self_normalized_weights(refit_scores(adv, expert, "eq20-expert"))
+    kept = th.tensor([True, True, False, False])  # the rows of the episodes the split keeps
+    assert th.equal(refit_scores(adv, expert, "eq20", kept), adv)
+    assert th.equal(refit_scores(adv, expert, "eq20-std-head", kept), adv)  # the same weights, another actor
+    masked = self_normalized_weights(refit_scores(adv, expert, "eq20-expert", kept))
     assert th.equal(masked[~expert], th.zeros(2))  # no weight on non-expert rows
     assert masked[2] / masked[0] == pytest.approx(float(th.exp(th.tensor(1.5))))  # the expert rows' ratio is Eq. 20's
-    assert th.equal(self_normalized_weights(refit_scores(adv, expert, "expert")), th.tensor([2.0, 0.0, 2.0, 0.0]))
-    assert th.equal(refit_scores(adv, expert, "eq20-sharp"), 2 * adv)
-    assert set(REFITS) == {"eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp"}
+    assert th.equal(self_normalized_weights(refit_scores(adv, expert, "expert", kept)), th.tensor([2.0, 0.0, 2.0, 0.0]))
+    assert th.equal(refit_scores(adv, expert, "eq20-sharp", kept), 2 * adv)
+    assert th.equal(refit_scores(adv, expert, "eq20-episodes", kept), th.tensor([0.5, -1.0, -th.inf, -th.inf]))
+    assert set(REFITS) == {"eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp", "eq20-episodes"}
     with pytest.raises(ValueError, match="unknown refit kind"):
-        refit_scores(adv, expert, "uniform")
+        refit_scores(adv, expert, "uniform", kept)
 
 
 def test_reinitialise_gives_the_same_fresh_actor_whatever_it_learned() -> None:

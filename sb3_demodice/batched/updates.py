@@ -262,6 +262,11 @@ class BatchedDemoDICE(BatchedUpdate):
 
     @classmethod
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
+        if any(getattr(m, "episode_split_every", 0) for m in models):
+            raise ValueError(
+                "episode_split_every > 0 is not batched (each split is a pass over one member's D^U): train these "
+                "models one by one with DemoDICE.learn."
+            )
         _all_or_none_positive(models, "discriminator_gradient_penalty")
         _all_or_none_positive(models, "nu_gradient_penalty")
         _all_or_none_positive(models, "expert_bc_coef", changes=BC_TERM_CHANGES)
@@ -456,6 +461,11 @@ class BatchedISWBC(BatchedUpdate):
 
     @classmethod
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
+        if any(getattr(m, "episode_split_every", 0) for m in models):
+            raise ValueError(
+                "episode_split_every > 0 is not batched (each split is a pass over one member's D^U): train these "
+                "models one by one with DemoDICE.learn."
+            )
         _all_or_none_positive(models, "discriminator_gradient_penalty")
 
     def __init__(self, models: Sequence[ISWBC], params: StackedParameters) -> None:

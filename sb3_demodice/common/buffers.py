@@ -73,6 +73,8 @@ class TransitionBuffer:
         self._terminal_rows = th.as_tensor(np.flatnonzero(data.terminations) if self.absorbing else np.zeros(0, np.int64))
         self._terminal_rows = self._terminal_rows.to(self.device)
         self.size = self.n_real + len(self._terminal_rows)
+        #: (size,) int64: each row's episode (an absorbing row's is that of the terminal transition it follows).
+        self.episode_ids = np.r_[data.episode_ids, data.episode_ids[self._terminal_rows.cpu().numpy()]]
         real_actions = th.as_tensor(actions, device=self.device, dtype=th.float32)
         self.actions = th.cat([real_actions, real_actions.new_zeros(len(self._terminal_rows), real_actions.shape[1])])
         self.initial_observations = self._net(th.as_tensor(data.initial_observations, device=self.device))
@@ -143,10 +145,13 @@ class TransitionBuffer:
         """(size,) int8 source labels, computed on access."""
         return self.all_rows().source
 
+    def sample_indices(self, batch_size: int) -> th.Tensor:
+        """``batch_size`` row indices (B,) drawn uniformly with replacement, as :meth:`sample` draws them."""
+        return th.randint(0, self.size, (batch_size,), device=self.device, generator=self.generator)
+
     def sample(self, batch_size: int) -> TransitionBatch:
         """Draw ``batch_size`` transitions uniformly with replacement."""
-        idx = th.randint(0, self.size, (batch_size,), device=self.device, generator=self.generator)
-        return self.rows(idx)
+        return self.rows(self.sample_indices(batch_size))
 
     def sample_initial(self, batch_size: int) -> th.Tensor:
         """Draw ``batch_size`` initial observations uniformly with replacement: (B, D)."""

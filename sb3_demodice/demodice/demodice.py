@@ -87,6 +87,34 @@ def actor_loss(log_prob: th.Tensor, adv: th.Tensor, alpha: float) -> tuple[th.Te
     return weighted_log_likelihood(log_prob, weights), weights
 
 
+def split_episodes(scores: np.ndarray, episode_ids: np.ndarray) -> np.ndarray:
+    """Which rows' episodes sit in the upper of two groups of episode-mean scores: (N,), (N,) int -> (N,) bool.
+
+    ``scores`` are Eq. 20's exponents A_nu / (1 + alpha) (-inf for a row of weight 0, left out of its episode's
+    mean); ``episode_ids`` name each row's episode. The episodes' mean scores are split in two at the threshold that
+    maximises the between-group variance, each episode counted by its number of finite rows (Otsu's rule: no
+    parameter, no labels). An episode with no finite row is in the lower group; with fewer than two distinct means
+    there is nothing to split and every row is kept.
+    """
+    _, episode = np.unique(episode_ids, return_inverse=True)
+    finite = np.isfinite(scores)
+    counts = np.bincount(episode, weights=finite.astype(np.float64))
+    sums = np.bincount(episode, weights=np.where(finite, scores, 0.0).astype(np.float64))
+    scored = counts > 0
+    means = np.where(scored, sums / np.maximum(counts, 1.0), -np.inf)
+    order = np.argsort(means[scored])
+    sorted_means, sorted_counts = means[scored][order], counts[scored][order]
+    if len(sorted_means) < 2 or sorted_means[0] == sorted_means[-1]:
+        return np.ones(len(scores), dtype=bool)
+    below_n, below_sum = np.cumsum(sorted_counts)[:-1], np.cumsum(sorted_counts * sorted_means)[:-1]
+    above_n, above_sum = sorted_counts.sum() - below_n, (sorted_counts * sorted_means).sum() - below_sum
+    between = below_n * above_n * (below_sum / below_n - above_sum / above_n) ** 2
+    between[sorted_means[1:] == sorted_means[:-1]] = -1.0  # a threshold must fall between two distinct means
+    cut = int(np.argmax(between))
+    threshold = 0.5 * (sorted_means[cut] + sorted_means[cut + 1])
+    return (means > threshold)[episode]
+
+
 def weight_source_sums(weights: th.Tensor, source: th.Tensor) -> th.Tensor:
     """[sum w, count] over expert-labelled then non-expert-labelled rows: weights (B,), source (B,) int8 -> (4,)."""
     expert = (source == SOURCE_EXPERT).float()
@@ -141,6 +169,12 @@ class DemoDICE(OfflineAlgorithm):
         its gradient penalty as much as the normalised states do)
     :param expert_bc_coef: weight of a BC term on D^E added to Eq. 20's actor loss, ``-coef * mean log pi(a|s)`` over
         the expert batch the step already draws (0, the default, is the paper; a departure, an option)
+    :param episode_split_every: 0 (the default) is the paper's Eq. 20 on every union row. N > 0, a departure, an
+        option: at the first actor update and every N updates after it, Eq. 20's score A_nu / (1 + alpha) is read on
+        every union row with the current c and nu, and :func:`split_episodes` sorts D^U's episodes into two groups by
+        their mean score (no labels); until the next split the actor's weights are 0 on the rows of the lower group's
+        episodes (a batch with no row of the upper group keeps Eq. 20's weights). c and nu train as in the paper.
+        Each split is one pass over D^U (records ``train/split_episodes_kept``, the share of D^U's episodes kept)
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
     """
@@ -172,6 +206,7 @@ class DemoDICE(OfflineAlgorithm):
         absorbing_reward: str = "exact",
         discriminator_action_input: str = "raw",
         expert_bc_coef: float = 0.0,
+        episode_split_every: int = 0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -181,6 +216,12 @@ class DemoDICE(OfflineAlgorithm):
             raise ValueError("Gradient penalty coefficients and pretrain_discriminator_steps must be >= 0.")
         if not expert_bc_coef >= 0:
             raise ValueError(f"expert_bc_coef must be >= 0 (0: the paper's actor loss), got {expert_bc_coef}.")
+        integral = isinstance(episode_split_every, (int, np.integer)) and not isinstance(episode_split_every, bool)
+        if not integral or episode_split_every < 0:
+            raise ValueError(
+                "episode_split_every must be an int >= 0 (0: the paper's actor weights on every row), "
+                f"got {episode_split_every!r}."
+            )
         if absorbing_reward not in ABSORBING_REWARDS:
             raise ValueError(f"absorbing_reward must be one of {ABSORBING_REWARDS}, got {absorbing_reward!r}.")
         if discriminator_action_input not in DISCRIMINATOR_ACTION_INPUTS:
@@ -200,6 +241,8 @@ class DemoDICE(OfflineAlgorithm):
         self.absorbing_reward = absorbing_reward
         self.discriminator_action_input = discriminator_action_input
         self.expert_bc_coef = expert_bc_coef
+        self.episode_split_every = int(episode_split_every)
+        self._kept_rows: th.Tensor | None = None
         self._absorbing_log_ratio = math.nan
         self._weight_sums: th.Tensor | None = None
         if _init_setup_model:
@@ -217,10 +260,11 @@ class DemoDICE(OfflineAlgorithm):
             self.policy.discriminator.action_scale.copy_(th.as_tensor(scale, dtype=th.float32))
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_weight_sums", "_absorbing_log_ratio"]
+        return [*super()._excluded_save_params(), "_weight_sums", "_absorbing_log_ratio", "_kept_rows"]
 
     def _prepare_buffers(self) -> None:
         super()._prepare_buffers()
+        self._kept_rows = None
         self._absorbing_log_ratio = math.nan
         if self.absorbing and self.absorbing_reward == "exact":
             self._absorbing_log_ratio = absorbing_log_ratio(
@@ -238,6 +282,25 @@ class DemoDICE(OfflineAlgorithm):
         if self._absorbing_log_ratio == -math.inf:
             return reward, is_absorbing(union.next_observations)
         return th.where(is_absorbing(union.observations), self._absorbing_log_ratio, reward), None
+
+    def union_scores(self, chunk: int = 65_536) -> th.Tensor:
+        """Eq. 20's exponent A_nu / (1 + alpha) on every union buffer row, with the current c and nu: (size,), on the
+        model's device, -inf where the weight is 0 (see :meth:`_reward`). One pass over D^U, ``chunk`` rows at a time."""
+        buffer, scores = self.union_buffer, []
+        with th.no_grad():
+            for start in range(0, len(buffer), chunk):
+                batch = buffer.rows(th.arange(start, min(start + chunk, len(buffer)), device=self.device))
+                reward, into_absorbing = self._reward(batch, self.policy.discriminator(batch.observations, batch.actions))
+                nu, next_nu = self.policy.nu(batch.observations), self.policy.nu(batch.next_observations)
+                scores.append(advantage(reward, nu, next_nu, batch.terminations, self.gamma, into_absorbing))
+        return th.cat(scores) / (1.0 + self.alpha)
+
+    def _split(self) -> None:
+        """Sort D^U's episodes by :func:`split_episodes` on :meth:`union_scores`; the actor weighs the kept rows only."""
+        kept = split_episodes(self.union_scores().cpu().numpy(), self.union_buffer.episode_ids)
+        self._kept_rows = th.as_tensor(kept, device=self.device)
+        _, first = np.unique(self.union_buffer.episode_ids, return_index=True)
+        self._record("train/split_episodes_kept", th.tensor(float(kept[first].mean())))
 
     # ------------------------------------------------------------------ losses on batches
 
@@ -279,11 +342,18 @@ class DemoDICE(OfflineAlgorithm):
             loss = loss + self.nu_gradient_penalty * grad_penalty
         return loss, adv
 
-    def _actor_loss(self, expert: TransitionBatch, union: TransitionBatch, adv: th.Tensor) -> th.Tensor:
+    def _actor_loss(
+        self, expert: TransitionBatch, union: TransitionBatch, adv: th.Tensor, kept: th.Tensor | None = None
+    ) -> th.Tensor:
         """Eq. 20 on the union batch, plus ``expert_bc_coef`` times BC's loss on the expert batch; records the loss and
-        the weights' figures (and ``train/expert_nll``, -mean log pi on the expert batch, when the BC term is on)."""
+        the weights' figures (and ``train/expert_nll``, -mean log pi on the expert batch, when the BC term is on).
+
+        ``kept`` (B,) bool: with ``episode_split_every``, the batch rows of kept episodes; the others weigh 0."""
         log_prob = self.policy.actor.log_prob(union.observations, union.actions)
-        loss, weights = actor_loss(log_prob, adv.detach(), self.alpha)
+        adv = adv.detach()
+        if kept is not None and bool(kept.any()):
+            adv = th.where(kept, adv, -math.inf)
+        loss, weights = actor_loss(log_prob, adv, self.alpha)
         if self.expert_bc_coef > 0:
             expert_nll = -self.policy.actor.log_prob(expert.observations, expert.actions).mean()
             self._record("train/expert_nll", expert_nll)
@@ -302,7 +372,8 @@ class DemoDICE(OfflineAlgorithm):
     def train(self, gradient_steps: int, batch_size: int) -> None:
         for _ in range(gradient_steps):
             expert = self.expert_buffer.sample(batch_size)
-            union = self.union_buffer.sample(batch_size)
+            union_idx = self.union_buffer.sample_indices(batch_size)
+            union = self.union_buffer.rows(union_idx)
             if self._n_updates < self.pretrain_discriminator_steps:
                 self._optimize(self._discriminator_terms(expert, union).loss, "discriminator")
                 continue
@@ -316,7 +387,14 @@ class DemoDICE(OfflineAlgorithm):
                     union_logits = self.policy.discriminator(union.observations, union.actions)
             reward, into_absorbing = self._reward(union, union_logits)  # Eq. 14, detached: no gradient into c
             nu_loss, adv = self._nu_loss(expert, union, reward, into_absorbing)
-            losses += [nu_loss, self._actor_loss(expert, union, adv)]
+            kept = None
+            if self.episode_split_every:
+                actor_updates = self._n_updates - self.pretrain_discriminator_steps
+                if self._kept_rows is None or actor_updates % self.episode_split_every == 0:
+                    self._split()
+                assert self._kept_rows is not None
+                kept = self._kept_rows[union_idx]
+            losses += [nu_loss, self._actor_loss(expert, union, adv, kept)]
             self._optimize(th.stack(losses).sum(), *names, "nu", "actor")
 
     def _dump_logs(self) -> None:
