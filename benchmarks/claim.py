@@ -74,10 +74,17 @@ VARIANTS: dict[str, Callable[[str], str]] = {
 }
 
 
+#: Options run outside the grid (``research.claim_cells``, one member per process: they have no batched update), named
+#: in the tables as the grid's variants are.
+NAMED_OPTIONS: dict[str, Callable[[str], str]] = {
+    "penalty=0.1,episode split": lambda env: "@discriminator_gradient_penalty=0.1@episode_split_every=10000",
+}
+
+
 def variant_label(algo: str, env: str) -> str:
     """A sweep entry's label with env-specific values named by their rule: ``demodice@gamma=0.999`` ->
     ``demodice (gamma=1-1/T)``; any other entry stays as it is."""
-    for name, overrides in VARIANTS.items():
+    for name, overrides in {**VARIANTS, **NAMED_OPTIONS}.items():
         if algo == f"demodice{overrides(env)}":
             return f"demodice ({name})"
     if algo == f"demodice@{WIDE}":

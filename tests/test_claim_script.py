@@ -42,6 +42,9 @@ def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
     assert ("Pendulum-v1", "M3", official_bc) in algos
     assert claim.variant_label(official_bc, "Pendulum-v1") == "demodice (penalty=0.1,BC on D^E)"
     assert claim.variant_label(f"demodice@{claim.WIDE}", "HalfCheetah-v5") == "demodice ([256, 256])"
+    split = "demodice@discriminator_gradient_penalty=0.1@episode_split_every=10000"  # named, but not in the grid
+    assert claim.variant_label(split, "HalfCheetah-v5") == "demodice (penalty=0.1,episode split)"
+    assert not any("episode_split_every" in s.algo for s in grid)
     wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
     assert sum(claim.WIDE in s.algo for s in wide) == 3
     assert all(spec.eval_freq == 10_000 for spec in grid)

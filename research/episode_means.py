@@ -1,0 +1,115 @@
+"""Whether Eq. 20's weights tell D^U's episodes apart once averaged over each episode, on saved DemoDICE models.
+
+For each ``--checkpoint`` (a model of ``research/claim_cells.py --checkpoints``, tasks built with task seed 0), Eq. 20's
+score adv / (1 + alpha) is read on every union row with the saved critic (:func:`research.refit_probe.eq20_scores`).
+Reported, per model (labels used for the report only):
+
+- ``expert_lowest_mean`` and ``non_expert_highest_mean``: the lowest episode-mean score among expert-labelled
+  episodes and the highest among the others (rows into the absorbing state, of weight 0, left out of a mean);
+  ``separated``: whether the first is above the second;
+- the non-expert rows' mean share of a batch's weight (500 uniform batches of the model's size, weights normalised
+  within each batch, as the actor sees them) when each row's score is: its own (``eq20``), its episode's mean
+  (``episode_mean``), the mean over an 11- or 101-row window of its episode (``window_5``, ``window_50``), or its own on
+  the rows of the episodes :func:`~sb3_demodice.demodice.demodice.split_episodes` keeps and -inf elsewhere
+  (``split``).
+
+    MINARI_DATASETS_PATH=... python -m research.episode_means --env HalfCheetah-v5 --checkpoint A.zip --checkpoint B.zip
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from research.refit_probe import eq20_scores, merge_row
+from sb3_demodice import DemoDICE
+from sb3_demodice.common.losses import self_normalized_weights
+from sb3_demodice.data.tasks import make_task
+from sb3_demodice.data.transitions import SOURCE_EXPERT
+from sb3_demodice.demodice.demodice import split_episodes
+
+RESULTS = Path(__file__).parent / "results" / "episode_means.json"
+
+
+def window_means(scores: np.ndarray, episode_ids: np.ndarray, half: int) -> np.ndarray:
+    """Each row's mean finite score over rows t - half .. t + half of its own episode: (N,), (N,) consecutive ids -> (N,).
+
+    A window with no finite score gives -inf."""
+    out = np.full(len(scores), -np.inf)
+    starts = np.flatnonzero(np.r_[True, episode_ids[1:] != episode_ids[:-1]])
+    for start, end in zip(starts, np.r_[starts[1:], len(scores)], strict=True):
+        finite = np.isfinite(scores[start:end])
+        sums = np.r_[0.0, np.cumsum(np.where(finite, scores[start:end], 0.0))]
+        counts = np.r_[0, np.cumsum(finite)]
+        t = np.arange(end - start)
+        lo, hi = np.clip(t - half, 0, end - start), np.clip(t + half + 1, 0, end - start)
+        n = counts[hi] - counts[lo]
+        out[start:end] = np.where(n > 0, (sums[hi] - sums[lo]) / np.maximum(n, 1), -np.inf)
+    return out
+
+
+def batch_share(scores: np.ndarray, non_expert: np.ndarray, batch_size: int, batches: int = 500) -> float:
+    """The non-expert rows' mean share of a uniform batch's weight exp(score), normalised within the batch."""
+    tensor, mask = th.as_tensor(scores, dtype=th.float32), th.as_tensor(non_expert)
+    generator, share = th.Generator().manual_seed(0), 0.0
+    for _ in range(batches):
+        idx = th.randint(len(tensor), (batch_size,), generator=generator)
+        weights = self_normalized_weights(tensor[idx]) / batch_size
+        share += float(weights[mask[idx]].sum()) / batches
+    return share
+
+
+def episode_figures(model: DemoDICE) -> dict[str, Any]:
+    """The module docstring's figures for one model whose buffers are built."""
+    buffer, union = model.union_buffer, model.union_data
+    scores = eq20_scores(model).numpy().astype(np.float64)
+    n, episode_ids = len(union), buffer.episode_ids
+    non_expert = (buffer.source != SOURCE_EXPERT).numpy()
+    _, episode = np.unique(episode_ids, return_inverse=True)
+    finite = np.isfinite(scores)
+    means = np.bincount(episode, np.where(finite, scores, 0.0)) / np.maximum(np.bincount(episode, finite), 1)
+    expert_episode = np.bincount(episode, ~non_expert) > 0
+    kinds = {
+        "eq20": scores,
+        "episode_mean": np.where(finite, means[episode], -np.inf),
+        **{
+            # an absorbing row (after row n) keeps its own score
+            f"window_{half}": np.where(finite, np.r_[window_means(scores[:n], union.episode_ids, half), scores[n:]], -np.inf)
+            for half in (5, 50)
+        },
+        "split": np.where(split_episodes(scores, episode_ids), scores, -np.inf),
+    }
+    figures: dict[str, Any] = {
+        "expert_lowest_mean": round(float(means[expert_episode].min()), 2),
+        "non_expert_highest_mean": round(float(means[~expert_episode].max()), 2),
+    }
+    figures["separated"] = figures["expert_lowest_mean"] > figures["non_expert_highest_mean"]
+    for name, kind_scores in kinds.items():
+        figures[name] = round(batch_share(kind_scores, non_expert, model.batch_size), 4)
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--task", default="M3")
+    parser.add_argument("--checkpoint", type=Path, action="append", required=True)
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    expert, imperfect = make_task(args.task, args.env, seed=0)
+    for path in args.checkpoint:
+        model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
+        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+        row = {"checkpoint": path.name, "step": model.num_timesteps, **episode_figures(model)}
+        merge_row(args.out, f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}", row)
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
