@@ -49,9 +49,8 @@ ALGOS: dict[str, type[OfflineAlgorithm]] = {
 
 
 class OneByOne:
-    """For an algorithm or setting without a batched update (BCND, whose ensemble is already batched; DemoDICE with
-    ``episode_split_every``): the members trained one after the other, with :class:`BatchedRuns`' ``models``,
-    ``errors`` and ``learn``."""
+    """For an algorithm without a batched update (BCND, whose ensemble is already batched): the members trained one
+    after the other, with :class:`BatchedRuns`' ``models``, ``errors`` and ``learn``."""
 
     def __init__(self, models: list[Any]) -> None:
         self.models = models
@@ -200,8 +199,7 @@ def main() -> None:
             c["policy_kwargs"] = literal_kwargs(c["policy_kwargs"])
     data = data_record(expert, imperfect)
     models, evals, seconds = start_members(ALGOS[algo], a.env, specs, configs, expert, imperfect, data, a.out, a.checkpoints)
-    one_by_one = algo == "bcnd" or any(getattr(m, "episode_split_every", 0) for m in models)  # no batched update
-    runs = OneByOne(models) if one_by_one else BatchedRuns(models)
+    runs = OneByOne(models) if algo == "bcnd" else BatchedRuns(models)
     start = time.perf_counter() - seconds
     ref = dataset_id(a.env, "expert")
     while runs.models[0].num_timesteps < a.steps:

@@ -30,6 +30,7 @@ CASES: list[tuple[type, dict[str, Any], dict[str, list[Any]]]] = [
     (DemoDICE, {"pretrain_discriminator_steps": 3, "absorbing": False}, {"discriminator_gradient_penalty": [1.0, 10.0, 5.0]}),
     (DemoDICE, {"discriminator_action_input": "scaled"}, {"alpha": [0.0, 0.05, 0.5]}),
     (DemoDICE, {"discriminator_gradient_penalty": 0.0}, {"expert_bc_coef": [0.5, 1.0, 3.0]}),
+    (DemoDICE, {"episode_split_every": 2}, {"alpha": [0.0, 0.05, 0.5]}),
     (BC, {}, {"beta": [0.1, 0.5, 0.9], "learning_rate": [1e-4, 3e-4, 1e-3]}),
     (ISWBC, {}, {"weight_threshold": [0.0, 0.5, 1.0]}),
     (ValueDICE, {}, {"learning_rate": [1e-5, 1e-4, 1e-3], "replay_regularization": [0.0, 0.1, 1.0]}),
@@ -71,6 +72,18 @@ def test_members_are_the_standalone_runs(case, pendulum_datasets):
             for p, q in zip(a.param_groups[0]["params"], b.param_groups[0]["params"], strict=True):
                 assert float(a.state[p]["step"]) == float(b.state[q]["step"]) > 0
                 th.testing.assert_close(a.state[p]["exp_avg"], b.state[q]["exp_avg"], rtol=0, atol=1e-5)
+
+
+def test_members_split_episodes_as_standalone_runs(pendulum_datasets):
+    """episode_split_every: each member's kept rows are its standalone run's, a strict subset of D^U's episodes."""
+    kwargs = {**SMALL, "episode_split_every": 3}
+    data = pendulum_datasets["expert"], pendulum_datasets["random"]
+    runs = train_members(DemoDICE, "MlpPolicy", "Pendulum-v1", *data, seeds=[0, 1], **kwargs).learn(7)
+    for member in runs:
+        model = DemoDICE("MlpPolicy", "Pendulum-v1", *data, seed=member.seed, **kwargs).learn(7)
+        assert member._kept_rows is not None and model._kept_rows is not None
+        assert th.equal(member._kept_rows, model._kept_rows) and 0 < int(member._kept_rows.sum()) < len(member._kept_rows)
+        th.testing.assert_close(flat(member), flat(model), rtol=0, atol=2e-6)
 
 
 def test_first_update_matches_with_torch_default_adam(pendulum_datasets):

@@ -21,7 +21,7 @@ import torch as th
 from scipy.optimize import minimize
 from stable_baselines3.common.logger import KVWriter, Logger
 
-from sb3_demodice import BatchedRuns, DemoDICE, NonFiniteError
+from sb3_demodice import DemoDICE, NonFiniteError
 from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
     discriminator_loss,
@@ -635,8 +635,6 @@ def test_episode_split_option_masks_the_lower_episodes(pendulum_datasets: dict[s
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=-1)
     with pytest.raises(ValueError, match="episode_split_every must be an int >= 0"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=True)
-    with pytest.raises(ValueError, match="episode_split_every > 0 is not batched"):
-        BatchedRuns([model])
 
 
 def test_episode_split_off_is_the_paper(pendulum_datasets: dict[str, str]) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -24,6 +24,7 @@ from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.common.policies import _HALF_LOG_2PI, LOG_STD_MAX, LOG_STD_MIN, MEAN_MAX, MEAN_MIN
 from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, Transitions
 from sb3_demodice.demodice import DemoDICE
+from sb3_demodice.demodice.demodice import split_episodes
 from sb3_demodice.iswbc import ISWBC
 from sb3_demodice.valuedice import ValueDICE
 from sb3_demodice.valuedice.valuedice import _log
@@ -258,15 +259,10 @@ class BatchedDemoDICE(BatchedUpdate):
         "alpha", "gamma", "learning_rate", "critic_learning_rate", "discriminator_learning_rate",
         "discriminator_gradient_penalty", "nu_gradient_penalty", "expert_bc_coef",
     )  # fmt: skip
-    shared = (*BatchedUpdate.shared, "pretrain_discriminator_steps", "absorbing_reward")
+    shared = (*BatchedUpdate.shared, "pretrain_discriminator_steps", "absorbing_reward", "episode_split_every")
 
     @classmethod
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
-        if any(getattr(m, "episode_split_every", 0) for m in models):
-            raise ValueError(
-                "episode_split_every > 0 is not batched (each split is a pass over one member's D^U): train these "
-                "models one by one with DemoDICE.learn."
-            )
         _all_or_none_positive(models, "discriminator_gradient_penalty")
         _all_or_none_positive(models, "nu_gradient_penalty")
         _all_or_none_positive(models, "expert_bc_coef", changes=BC_TERM_CHANGES)
@@ -288,6 +284,10 @@ class BatchedDemoDICE(BatchedUpdate):
         self.any_ratio, self.any_into = bool(self.ratio_set.any()), bool(self.ratio_into.any())
         self.pretrain = models[0].pretrain_discriminator_steps
         self.weight_sums = th.zeros(len(models), 4, device=self.device)
+        self.split_every = models[0].episode_split_every
+        self.kept: th.Tensor | None = None  # (K, N): member i's kept rows, from each model's own ``_kept_rows``
+        if self.split_every and all(m._kept_rows is not None for m in models):
+            self._gather_kept()
 
     def draw(self, model: DemoDICE) -> Draws:  # type: ignore[override]
         draws = {"expert_idx": self._indices(model, self.expert), "union_idx": self._indices(model, self.union)}
@@ -318,19 +318,67 @@ class BatchedDemoDICE(BatchedUpdate):
                 union_logits = self.net(disc, self.discriminator_inputs(self.union, u)).squeeze(-1)
             losses, names = [], ()
         nu_loss, adv = self._nu_loss(draws, union_logits, records)
+        if self.split_every and (self.kept is None or (n_updates - self.pretrain) % self.split_every == 0):
+            self._split(records)
         losses += [nu_loss, self._actor_loss(draws, adv, records)]
         return th.stack(losses).sum(), (*names, "nu", "actor"), records
 
-    def _nu_loss(self, draws: Draws, union_logits: th.Tensor, records: Records) -> tuple[th.Tensor, th.Tensor]:
-        e, u, b = draws["expert_idx"], draws["union_idx"], self.batch_size
-        nu = self.member_net("nu")
-        union_obs, union_next = self.union.observations[u], self.union.next_observations[u]
-        reward = discriminator_reward(union_logits)  # Eq. 14, detached
+    def _reward(
+        self, union_logits: th.Tensor, union_obs: th.Tensor, union_next: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """Eq. 14 with each member's exact absorbing reward (:meth:`DemoDICE._reward`): (K, B) logits, (K, B, D) s and
+        s' -> (reward (K, B), the transitions into the absorbing state whose advantage is -inf (K, B), or None)."""
+        reward = discriminator_reward(union_logits)  # detached
         into_absorbing = None
         if self.any_into:
             into_absorbing = is_absorbing_rows(union_next) & self.ratio_into
         if self.any_ratio:
             reward = th.where(is_absorbing_rows(union_obs) & self.ratio_set, self.ratio, reward)
+        return reward, into_absorbing
+
+    def _split(self, records: Records, chunk: int = 65_536) -> None:
+        """:meth:`DemoDICE._split` for every member: Eq. 20's score on each member's union rows with its c and nu
+        (``chunk`` rows of each member at a time), :func:`split_episodes` on them; sets each model's ``_kept_rows``."""
+        disc, nu = self.member_net("discriminator"), self.member_net("nu")
+        offsets = th.tensor(self.union.offsets, device=self.device)[:, None]
+        sizes = th.tensor(self.union.sizes, device=self.device)[:, None]
+        parts = []
+        with th.no_grad():
+            for start in range(0, max(self.union.sizes), chunk):
+                j = th.arange(start, min(start + chunk, max(self.union.sizes)), device=self.device)
+                idx = offsets + th.minimum(j[None], sizes - 1)  # (K, c); a shorter member repeats its last row
+                obs, next_obs = self.union.observations[idx], self.union.next_observations[idx]
+                logits = self.net(disc, self.discriminator_inputs(self.union, idx)).squeeze(-1)
+                reward, into_absorbing = self._reward(logits, obs, next_obs)
+                nu_s, nu_next = self.net(nu, obs).squeeze(-1), self.net(nu, next_obs).squeeze(-1)
+                adv = reward + self.gamma * (1.0 - self.union.terminations[idx]) * nu_next - nu_s
+                if into_absorbing is not None:
+                    adv = th.where(into_absorbing, -math.inf, adv)
+                parts.append(adv / (1.0 + self.alpha))
+        scores = th.cat(parts, dim=1).cpu().numpy()
+        shares = []
+        for i, model in enumerate(cast(list[DemoDICE], self.models)):
+            episode_ids = model.union_buffer.episode_ids
+            kept = split_episodes(scores[i, : self.union.sizes[i]], episode_ids)
+            model._kept_rows = th.as_tensor(kept, device=self.device)
+            _, first = np.unique(episode_ids, return_index=True)
+            shares.append(float(kept[first].mean()))
+        self._gather_kept()
+        records["train/split_episodes_kept"] = th.tensor(shares, device=self.device)
+
+    def _gather_kept(self) -> None:
+        """The members' ``_kept_rows`` in the stacked buffer's row space: (K, N) bool."""
+        kept = th.zeros(len(self.models), len(self.union.observations), dtype=th.bool, device=self.device)
+        for i, model in enumerate(cast(list[DemoDICE], self.models)):
+            assert model._kept_rows is not None
+            kept[i, self.union.offsets[i] : self.union.offsets[i] + self.union.sizes[i]] = model._kept_rows
+        self.kept = kept
+
+    def _nu_loss(self, draws: Draws, union_logits: th.Tensor, records: Records) -> tuple[th.Tensor, th.Tensor]:
+        e, u, b = draws["expert_idx"], draws["union_idx"], self.batch_size
+        nu = self.member_net("nu")
+        union_obs, union_next = self.union.observations[u], self.union.next_observations[u]
+        reward, into_absorbing = self._reward(union_logits, union_obs, union_next)  # Eq. 14, detached
         points = union_obs
         if self.nu_penalty:
             interpolations = [
@@ -360,7 +408,11 @@ class BatchedDemoDICE(BatchedUpdate):
     def _actor_loss(self, draws: Draws, adv: th.Tensor, records: Records) -> th.Tensor:
         u, b = draws["union_idx"], self.batch_size
         log_prob = self.actor_log_prob(self.union, u)
-        weights = th.softmax(adv.detach() / (1.0 + self.alpha), dim=-1) * b
+        adv = adv.detach()
+        if self.kept is not None:  # rows of the lower group's episodes weigh 0, unless no row of the batch is kept
+            kept = self.kept.gather(1, u)
+            adv = th.where(kept | ~kept.any(dim=-1, keepdim=True), adv, -math.inf)
+        weights = th.softmax(adv / (1.0 + self.alpha), dim=-1) * b
         loss = -(weights * log_prob).mean(dim=-1)
         if self.expert_bc:
             expert_nll = -self.actor_log_prob(self.expert, draws["expert_idx"]).mean(dim=-1)
@@ -461,11 +513,6 @@ class BatchedISWBC(BatchedUpdate):
 
     @classmethod
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
-        if any(getattr(m, "episode_split_every", 0) for m in models):
-            raise ValueError(
-                "episode_split_every > 0 is not batched (each split is a pass over one member's D^U): train these "
-                "models one by one with DemoDICE.learn."
-            )
         _all_or_none_positive(models, "discriminator_gradient_penalty")
 
     def __init__(self, models: Sequence[ISWBC], params: StackedParameters) -> None:
