@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -194,6 +195,18 @@ def all_figures(model: DemoDICE, env_id: str, episodes: int, kick: int) -> dict[
     return out
 
 
+def saved_models(paths: Sequence[Path], env_id: str, task: str) -> Iterator[tuple[Path, DemoDICE]]:
+    """Each saved model of ``research/claim_cells.py --checkpoints`` at ``paths``, on ``task`` built with task seed 0
+    (as the runs were), with its buffers built and no update made."""
+    if not paths:
+        return
+    expert, imperfect = make_task(task, env_id, seed=0)
+    for path in paths:
+        model = DemoDICE.load(path, env=env_id, expert_data=expert, imperfect_data=imperfect)
+        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+        yield path, model
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="HalfCheetah-v5")
@@ -205,10 +218,7 @@ def main() -> None:
     parser.add_argument("--refit-rows", choices=sorted(REFITS), default="start", help="which rows the refit trains on")
     args = parser.parse_args()
     th.set_num_threads(1)
-    expert, imperfect = make_task(args.task, args.env, seed=0)
-    for path in args.checkpoint:
-        model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
-        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+    for path, model in saved_models(args.checkpoint, args.env, args.task):
         row = {"checkpoint": path.name, "step": model.num_timesteps, **all_figures(model, args.env, args.episodes, args.kick)}
         if args.refit_start:
             refit(model, args.refit_start, args.refit_rows)

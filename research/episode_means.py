@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from research.actor_probe import saved_models
 from research.refit_probe import eq20_scores, merge_row
 from sb3_demodice import DemoDICE
 from sb3_demodice.common.losses import self_normalized_weights
-from sb3_demodice.data.tasks import make_task
 from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.demodice.demodice import split_episodes
 
@@ -102,10 +102,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
     args = parser.parse_args()
     th.set_num_threads(1)
-    expert, imperfect = make_task(args.task, args.env, seed=0)
-    for path in args.checkpoint:
-        model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
-        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+    for path, model in saved_models(args.checkpoint, args.env, args.task):
         row = {"checkpoint": path.name, "step": model.num_timesteps, **episode_figures(model)}
         merge_row(args.out, f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}", row)
         print(json.dumps(row), flush=True)

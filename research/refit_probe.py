@@ -49,13 +49,13 @@ import torch as th
 from torch import nn
 
 from research.absorbing_probe import steps_in_episode, union_weights
-from research.actor_probe import rollout_figures
+from research.actor_probe import rollout_figures, saved_models
 from research.weights_probe import mean_pull
 from sb3_demodice import DemoDICE
 from sb3_demodice.common.losses import self_normalized_weights, weighted_log_likelihood
 from sb3_demodice.common.policies import SquashedGaussianActor
 from sb3_demodice.data.storage import dataset_id
-from sb3_demodice.data.tasks import make_task, normalized_score
+from sb3_demodice.data.tasks import normalized_score
 from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.demodice.demodice import split_episodes
 from sb3_demodice.files import whole_file, write_text_whole
@@ -309,10 +309,7 @@ def main() -> None:
     th.set_num_threads(1)
     if not args.checkpoint and args.plot is None:
         parser.error("nothing to do: give --checkpoint (a saved model to probe) or --plot (draw the JSON's rows)")
-    expert, imperfect = make_task(args.task, args.env, seed=0) if args.checkpoint else (None, None)
-    for path in args.checkpoint:
-        model = DemoDICE.load(path, env=args.env, expert_data=expert, imperfect_data=imperfect)
-        model.learn(0, reset_num_timesteps=False)  # builds the buffers; no update
+    for path, model in saved_models(args.checkpoint, args.env, args.task):
         key = f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}"
         results = json.loads(args.out.read_text()) if args.out.exists() else {}
         row = results.get(key, {"checkpoint": path.name, "step": model.num_timesteps})
