@@ -74,8 +74,7 @@ VARIANTS: dict[str, Callable[[str], str]] = {
 }
 
 
-#: Options run outside the grid (``research.claim_cells``, one member per process: they have no batched update), named
-#: in the tables as the grid's variants are.
+#: Options run outside the grid (with ``research.claim_cells``), named in the tables as the grid's variants are.
 NAMED_OPTIONS: dict[str, Callable[[str], str]] = {
     "penalty=0.1,episode split": lambda env: "@discriminator_gradient_penalty=0.1@episode_split_every=10000",
 }

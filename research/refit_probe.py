@@ -48,7 +48,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from research.absorbing_probe import steps_in_episode, union_weights
+from research.absorbing_probe import steps_in_episode
 from research.actor_probe import rollout_figures, saved_models
 from research.weights_probe import mean_pull
 from sb3_demodice import DemoDICE
@@ -100,7 +100,7 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor) 
 
 def eq20_scores(model: DemoDICE) -> th.Tensor:
     """Eq. 20's adv / (1 + alpha) on every union buffer row (size,), from the saved critic: one pass, read once per model."""
-    return th.as_tensor(union_weights(model)[3]) / (1.0 + model.alpha)
+    return model.union_scores()
 
 
 def split_rows(model: DemoDICE, scores: th.Tensor) -> tuple[th.Tensor, dict[str, int]]:

@@ -351,8 +351,8 @@ class DemoDICE(OfflineAlgorithm):
         ``kept`` (B,) bool: with ``episode_split_every``, the batch rows of kept episodes; the others weigh 0."""
         log_prob = self.policy.actor.log_prob(union.observations, union.actions)
         adv = adv.detach()
-        if kept is not None and bool(kept.any()):
-            adv = th.where(kept, adv, -math.inf)
+        if kept is not None:  # no device sync: a batch with no kept row keeps every row
+            adv = th.where(kept | ~kept.any(), adv, -math.inf)
         loss, weights = actor_loss(log_prob, adv, self.alpha)
         if self.expert_bc_coef > 0:
             expert_nll = -self.policy.actor.log_prob(expert.observations, expert.actions).mean()
