@@ -20,7 +20,11 @@ run's batch size, each batch's loss Eq. 20's (weights exp(adv / (1 + alpha)) nor
 - ``eq20-episodes``: the saved weights on the rows of the episodes that
   :func:`~sb3_demodice.demodice.demodice.split_episodes` keeps (the upper of two groups of episode-mean scores, no
   labels), 0 elsewhere: whether telling episodes apart by their own mean weight does what the mask does. The row's
-  ``split`` says how many expert and non-expert episodes it kept.
+  ``split`` says how many expert and non-expert episodes it kept;
+- ``eq20-episodes+fast`` and ``eq20-episodes+slow`` (Pendulum-v1 only): the saved weights on the split's rows plus
+  every other row whose angular velocity |obs[2]| is at least ``FAST`` (``+fast``), or below it (``+slow``, the
+  control). A diagnostic that reads the state, not a method: whether the split's cost there comes from the fast
+  (spinning) states, where the expert's rows are few and Eq. 20's weight sits mostly on non-expert rows.
 
 If ``eq20`` falls as the saved actor does and ``eq20-expert`` does not, the falls come from the non-expert rows'
 weight; if both fall and ``expert`` does not, from where the weight sits among expert rows; if all three fall, from
@@ -61,7 +65,18 @@ from sb3_demodice.demodice.demodice import split_episodes
 from sb3_demodice.files import whole_file, write_text_whole
 
 RESULTS = Path(__file__).parent / "results" / "refit_probe.json"
-REFITS = ("eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp", "eq20-episodes")
+REFITS = (
+    "eq20",
+    "eq20-expert",
+    "expert",
+    "eq20-std-head",
+    "eq20-sharp",
+    "eq20-episodes",
+    "eq20-episodes+fast",
+    "eq20-episodes+slow",
+)
+#: Pendulum-v1's angular velocity (rad/s, at most 8) from which ``eq20-episodes+fast`` adds a row to the split's.
+FAST = 3.0
 #: A HalfCheetah-v5 episode above this return ran the expert's gait to the end (the expert's episodes score ~6,700).
 RUNNING = 6000.0
 
@@ -77,13 +92,14 @@ def reinitialise(actor: nn.Module, seed: int) -> None:
             nn.init.zeros_(parameter)
 
 
-def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor) -> th.Tensor:
+def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor, fast: th.Tensor | None = None) -> th.Tensor:
     """The scores each union row's weight exponentiates, adv / (1 + alpha) already applied: (N,), (N,) bool,
-    kind, (N,) bool -> (N,).
+    kind, (N,) bool, (N,) bool or None -> (N,).
 
     ``eq20`` (and ``eq20-std-head``) keeps them, ``eq20-expert`` sets the non-expert rows' to -inf, ``expert`` gives 0
     on expert rows, -inf elsewhere (a batch's weights are then uniform over its expert rows), ``eq20-sharp`` doubles
-    them (squares the weights), ``eq20-episodes`` sets to -inf those of the rows not ``kept`` (:func:`split_rows`).
+    them (squares the weights), ``eq20-episodes`` sets to -inf those of the rows not ``kept`` (:func:`split_rows`),
+    ``eq20-episodes+fast`` (``+slow``) those neither kept nor ``fast`` (nor slow: ``~fast``; :func:`fast_rows`).
     """
     if kind in ("eq20", "eq20-std-head"):
         return adv
@@ -95,6 +111,10 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor) 
         return 2.0 * adv
     if kind == "eq20-episodes":
         return th.where(kept, adv, -th.inf)
+    if kind in ("eq20-episodes+fast", "eq20-episodes+slow"):
+        if fast is None:
+            raise ValueError(f"refit kind {kind!r} needs the fast rows (Pendulum-v1 only)")
+        return th.where(kept | (fast if kind.endswith("fast") else ~fast), adv, -th.inf)
     raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
 
 
@@ -123,10 +143,21 @@ def split_rows(model: DemoDICE, scores: th.Tensor) -> tuple[th.Tensor, dict[str,
     return th.as_tensor(kept), figures
 
 
+def fast_rows(model: DemoDICE, env_id: str) -> th.Tensor | None:
+    """Pendulum-v1's union buffer rows whose angular velocity |obs[2]| is at least :data:`FAST`: (size,) bool, or
+    None on any other env."""
+    if env_id != "Pendulum-v1":
+        return None
+    union = model.union_data
+    pad = np.zeros(len(model.union_buffer) - len(union), dtype=bool)  # absorbing rows (Pendulum-v1 has none)
+    return th.as_tensor(np.r_[np.abs(union.observations[:, 2]) >= FAST, pad])
+
+
 def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int = 500) -> dict[str, float]:
     """Where Eq. 20's weight on non-expert rows sits, in the quantity the actor sees: over ``batches`` uniform union
     batches, the mean share of a batch's weight (normalised within it) held by non-expert rows at steps 0-9, 10-99
-    and 100+ of their episode, and, on HalfCheetah, by non-expert rows whose torso is tipped past 1 rad (``obs[1]``);
+    and 100+ of their episode, and, on HalfCheetah, by non-expert rows whose torso is tipped past 1 rad (``obs[1]``),
+    on Pendulum-v1 by non-expert and by expert rows whose angular velocity |obs[2]| is at least :data:`FAST`;
     ``non_expert`` by all of them, and ``non_expert_mean_pull`` their share of the pull on the saved actor's mean
     (:func:`research.weights_probe.mean_pull`: a row pulls as w |a - mean| / std^2, so a non-expert action far from
     the mean pulls harder than its weight); ``*_rows``: each group's share of the union's rows. ``scores``: (size,)
@@ -144,6 +175,9 @@ def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int =
     }
     if env_id.startswith("HalfCheetah"):
         groups["non_expert_tipped"] = non_expert & (np.abs(union.observations[:, 1]) > 1.0)
+    if env_id == "Pendulum-v1":
+        fast = np.abs(union.observations[:, 2]) >= FAST
+        groups["non_expert_fast"], groups["expert_fast"] = non_expert & fast, ~non_expert & fast
     masks = {name: th.as_tensor(np.r_[mask, pad]) for name, mask in groups.items()}
     shares = dict.fromkeys([*groups, "non_expert", "non_expert_mean_pull"], 0.0)
     every_non_expert = buffer.source != SOURCE_EXPERT  # as the refits count it, an absorbing row by its episode
@@ -175,7 +209,7 @@ def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
 def refit(
     model: DemoDICE,
     adv: th.Tensor,
-    masks: tuple[th.Tensor, th.Tensor],
+    masks: tuple[th.Tensor, th.Tensor, th.Tensor | None],
     kind: str,
     steps: int,
     eval_at: list[int],
@@ -184,8 +218,8 @@ def refit(
 ) -> dict[str, Any]:
     """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``.
 
-    ``adv`` (size,): :func:`eq20_scores`; ``masks``: the union buffer's expert-labelled rows and the rows
-    :func:`split_rows` keeps, (size,) bool each.
+    ``adv`` (size,): :func:`eq20_scores`; ``masks``: the union buffer's expert-labelled rows, the rows
+    :func:`split_rows` keeps and :func:`fast_rows`, (size,) bool each (the last None off Pendulum-v1).
     """
     buffer, policy = model.union_buffer, model.policy
     saved_actor = policy.actor
@@ -194,7 +228,7 @@ def refit(
             policy.net_obs_dim, policy.action_dim, policy.net_arch["pi"], policy.activation_fn, True
         )
     actor = policy.actor
-    scores = refit_scores(adv, masks[0], kind, masks[1])
+    scores = refit_scores(adv, masks[0], kind, masks[1], masks[2])
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
     optimizer = th.optim.Adam(actor.parameters(), lr=model.actor_lr_schedule(1.0))  # the run's actor learning rate
@@ -323,10 +357,11 @@ def main() -> None:
             row["saved"] = evaluate(model, args.env, args.episodes)
             print(json.dumps({"saved": path.name, **row["saved"]}), flush=True)
         merge_row(args.out, key, row)
+        masks = (expert_rows, kept, fast_rows(model, args.env))
         for kind in kinds:
             row[kind] = {
                 **row.get(kind, {}),
-                **refit(model, adv, (expert_rows, kept), kind, args.steps, eval_at, args.env, args.episodes),
+                **refit(model, adv, masks, kind, args.steps, eval_at, args.env, args.episodes),
             }
             merge_row(args.out, key, row)
     if args.plot is not None:

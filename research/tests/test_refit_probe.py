@@ -26,7 +26,21 @@ def test_each_refit_keeps_the_weight_its_docstring_says() -> None:
     assert th.equal(self_normalized_weights(refit_scores(adv, expert, "expert", kept)), th.tensor([2.0, 0.0, 2.0, 0.0]))
     assert th.equal(refit_scores(adv, expert, "eq20-sharp", kept), 2 * adv)
     assert th.equal(refit_scores(adv, expert, "eq20-episodes", kept), th.tensor([0.5, -1.0, -th.inf, -th.inf]))
-    assert set(REFITS) == {"eq20", "eq20-expert", "expert", "eq20-std-head", "eq20-sharp", "eq20-episodes"}
+    fast = th.tensor([False, False, True, False])  # Pendulum-v1's fast rows
+    assert th.equal(refit_scores(adv, expert, "eq20-episodes+fast", kept, fast), th.tensor([0.5, -1.0, 2.0, -th.inf]))
+    assert th.equal(refit_scores(adv, expert, "eq20-episodes+slow", kept, fast), th.tensor([0.5, -1.0, -th.inf, 0.0]))
+    with pytest.raises(ValueError, match="Pendulum-v1 only"):
+        refit_scores(adv, expert, "eq20-episodes+fast", kept)
+    assert set(REFITS) == {
+        "eq20",
+        "eq20-expert",
+        "expert",
+        "eq20-std-head",
+        "eq20-sharp",
+        "eq20-episodes",
+        "eq20-episodes+fast",
+        "eq20-episodes+slow",
+    }
     with pytest.raises(ValueError, match="unknown refit kind"):
         refit_scores(adv, expert, "uniform", kept)
 
