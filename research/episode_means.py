@@ -11,15 +11,23 @@ Reported, per model (labels used for the report only):
   within each batch, as the actor sees them) when each row's score is: its own (``eq20``), its episode's mean
   (``episode_mean``), the mean over an 11- or 101-row window of its episode (``window_5``, ``window_50``), or its own on
   the rows of the episodes :func:`~sb3_demodice.demodice.demodice.split_episodes` keeps and -inf elsewhere
-  (``split``).
+  (``split``);
+- ``split_kept``: how many of the expert and of the other episodes that split keeps.
+
+``--fresh-label L --fresh-seeds 0,1`` adds models as ``claim_cells --label L`` builds its members, before any update
+(c and nu at their initialisation): the split the ``episode_split_every`` option makes at its first actor update.
 
     MINARI_DATASETS_PATH=... python -m research.episode_means --env HalfCheetah-v5 --checkpoint A.zip --checkpoint B.zip
+    MINARI_DATASETS_PATH=... python -m research.episode_means --env Pendulum-v1 \
+        --fresh-label demodice@discriminator_gradient_penalty=0.1@episode_split_every=10000 --fresh-seeds 0,1,2,3,4
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,11 +35,15 @@ import numpy as np
 import torch as th
 
 from research.actor_probe import saved_models
+from research.claim_cells import config
 from research.refit_probe import eq20_scores, merge_row
 from sb3_demodice import DemoDICE
 from sb3_demodice.common.losses import self_normalized_weights
-from sb3_demodice.data.transitions import SOURCE_EXPERT
+from sb3_demodice.data.loader import load_transitions
+from sb3_demodice.data.tasks import make_task
+from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN
 from sb3_demodice.demodice.demodice import split_episodes
+from sb3_demodice.zoo.sweep import RunSpec
 
 RESULTS = Path(__file__).parent / "results" / "episode_means.json"
 
@@ -74,6 +86,8 @@ def episode_figures(model: DemoDICE) -> dict[str, Any]:
     finite = np.isfinite(scores)
     means = np.bincount(episode, np.where(finite, scores, 0.0)) / np.maximum(np.bincount(episode, finite), 1)
     expert_episode = np.bincount(episode, ~non_expert) > 0
+    kept = split_episodes(scores, episode_ids)
+    kept_episode = np.bincount(episode, kept) > 0
     kinds = {
         "eq20": scores,
         "episode_mean": np.where(finite, means[episode], -np.inf),
@@ -82,29 +96,59 @@ def episode_figures(model: DemoDICE) -> dict[str, Any]:
             f"window_{half}": np.where(finite, np.r_[window_means(scores[:n], union.episode_ids, half), scores[n:]], -np.inf)
             for half in (5, 50)
         },
-        "split": np.where(split_episodes(scores, episode_ids), scores, -np.inf),
+        "split": np.where(kept, scores, -np.inf),
     }
     figures: dict[str, Any] = {
         "expert_lowest_mean": round(float(means[expert_episode].min()), 2),
         "non_expert_highest_mean": round(float(means[~expert_episode].max()), 2),
     }
     figures["separated"] = figures["expert_lowest_mean"] > figures["non_expert_highest_mean"]
+    figures["split_kept"] = {
+        "expert": int((kept_episode & expert_episode).sum()),
+        "expert_episodes": int(expert_episode.sum()),
+        "non_expert": int((kept_episode & ~expert_episode).sum()),
+        "non_expert_episodes": int((~expert_episode).sum()),
+    }
     for name, kind_scores in kinds.items():
         figures[name] = round(batch_share(kind_scores, non_expert, model.batch_size), 4)
     return figures
+
+
+def fresh_models(env_id: str, task: str, label: str, seeds: list[int]) -> Iterator[tuple[str, DemoDICE]]:
+    """(name, model) for each seed: a DemoDICE member as ``claim_cells --label label`` builds it (task seed 0, the
+    grid's settings with the label's), its buffers built and no update made."""
+    expert, imperfect = make_task(task, env_id, seed=0)
+    expert = load_transitions(expert, source=SOURCE_EXPERT)
+    imperfect = load_transitions(imperfect, source=SOURCE_UNKNOWN)
+    for seed in seeds:
+        spec = RunSpec(label, env_id, task, seed)
+        if spec.base_algo != "demodice":
+            raise SystemExit(f"--fresh-label {label}: not a DemoDICE label")
+        model = DemoDICE("MlpPolicy", env_id, expert, imperfect, seed=seed, **{**config("demodice", env_id), **spec.overrides})
+        model.learn(0)  # builds the buffers; no update
+        yield spec.name, model
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="HalfCheetah-v5")
     parser.add_argument("--task", default="M3")
-    parser.add_argument("--checkpoint", type=Path, action="append", required=True)
+    parser.add_argument("--checkpoint", type=Path, action="append", default=[])
+    parser.add_argument("--fresh-label", help="a DemoDICE label of claim_cells: its members before any update")
+    parser.add_argument("--fresh-seeds", default="", help="comma-separated seeds of --fresh-label's members")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
     args = parser.parse_args()
+    seeds = [int(seed) for seed in args.fresh_seeds.split(",") if seed]
+    if bool(seeds) != bool(args.fresh_label):
+        parser.error("--fresh-label and --fresh-seeds go together")
+    if not args.checkpoint and not seeds:
+        parser.error("nothing to do: give --checkpoint, or --fresh-label with --fresh-seeds")
     th.set_num_threads(1)
-    for path, model in saved_models(args.checkpoint, args.env, args.task):
-        row = {"checkpoint": path.name, "step": model.num_timesteps, **episode_figures(model)}
-        merge_row(args.out, f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}", row)
+    saved = ((path.stem, path.name, model) for path, model in saved_models(args.checkpoint, args.env, args.task))
+    fresh = ((name, None, model) for name, model in fresh_models(args.env, args.task, args.fresh_label, seeds))
+    for name, checkpoint, model in itertools.chain(saved, fresh if seeds else ()):  # one model in memory at a time
+        row = {"checkpoint": checkpoint, "step": model.num_timesteps, **episode_figures(model)}
+        merge_row(args.out, f"{args.env}-{args.task}-{name}-step{model.num_timesteps}", row)
         print(json.dumps(row), flush=True)
 
 
