@@ -21,7 +21,8 @@ import torch as th
 from scipy.optimize import minimize
 from stable_baselines3.common.logger import KVWriter, Logger
 
-from sb3_demodice import DemoDICE, NonFiniteError
+from sb3_demodice import DemoDICE, NonFiniteError, train_members
+from sb3_demodice.batched.updates import BatchedDemoDICE
 from sb3_demodice.common.buffers import TransitionBatch
 from sb3_demodice.common.losses import (
     discriminator_loss,
@@ -631,10 +632,53 @@ def test_episode_split_option_masks_the_lower_episodes(pendulum_datasets: dict[s
     # a batch with no kept row keeps Eq. 20's weights
     model._actor_loss(batch, batch, adv, th.zeros(64, dtype=th.bool))
     assert th.isclose(model._log_values["train/actor_loss"][-1], actor_loss(log_prob, adv, model.alpha)[0])
+    # so does one whose kept rows all weigh 0 (rows into the absorbing state, adv -inf): a finite loss, not NaN
+    into_absorbing = th.where(mask, -math.inf, adv)
+    model._actor_loss(batch, batch, into_absorbing, mask)
+    expected, _ = actor_loss(log_prob, into_absorbing, model.alpha)
+    assert th.isfinite(expected) and th.isclose(model._log_values["train/actor_loss"][-1], expected)
     with pytest.raises(ValueError, match="episode_split_every must be an int >= 0"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=-1)
     with pytest.raises(ValueError, match="episode_split_every must be an int >= 0"):
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=True)
+
+
+def test_episode_split_keeping_only_weightless_rows_is_the_paper(pendulum_datasets: dict[str, str]) -> None:
+    """A batch whose kept rows all weigh 0 (transitions into the absorbing state, adv -inf) keeps Eq. 20's weights,
+    alone and batched: kept rows that are only such rows train as the paper does, with finite losses."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    random_part = imperfect.source == SOURCE_NON_EXPERT
+    imperfect = terminal_episodes(imperfect)
+    imperfect = dataclasses.replace(imperfect, terminations=imperfect.terminations & random_part)
+    kwargs: dict[str, Any] = {"policy_kwargs": {"net_arch": [8]}, "batch_size": 64, "seed": 0}
+
+    def keep_weightless(model: DemoDICE) -> None:
+        model._kept_rows = th.isneginf(model.union_scores())
+        assert 0 < int(model._kept_rows.sum()) < len(model._kept_rows)
+
+    paper = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **kwargs).learn(10)
+    split = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=4, **kwargs)
+    split._split = lambda: keep_weightless(split)  # type: ignore[method-assign]
+    split.learn(10)
+    for a, b in zip(paper.policy.parameters(), split.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    original = BatchedDemoDICE._split
+
+    def batched_split(update: BatchedDemoDICE, records: Any, chunk: int = 65_536) -> None:
+        for model in update.models:
+            keep_weightless(model)
+        update._gather_kept()
+
+    BatchedDemoDICE._split = batched_split  # type: ignore[method-assign]
+    try:
+        kwargs.pop("seed")
+        runs = train_members(DemoDICE, "MlpPolicy", "Pendulum-v1", expert, imperfect, seeds=[0, 1], episode_split_every=4,
+                             **kwargs).learn(10)  # fmt: skip
+    finally:
+        BatchedDemoDICE._split = original  # type: ignore[method-assign]
+    assert not runs.errors
+    for a, b in zip(paper.policy.parameters(), runs[0].policy.parameters(), strict=True):
+        th.testing.assert_close(a, b, rtol=0, atol=2e-6)
 
 
 def test_episode_split_off_is_the_paper(pendulum_datasets: dict[str, str]) -> None:

@@ -409,9 +409,9 @@ class BatchedDemoDICE(BatchedUpdate):
         u, b = draws["union_idx"], self.batch_size
         log_prob = self.actor_log_prob(self.union, u)
         adv = adv.detach()
-        if self.kept is not None:  # rows of the lower group's episodes weigh 0, unless no row of the batch is kept
-            kept = self.kept.gather(1, u)
-            adv = th.where(kept | ~kept.any(dim=-1, keepdim=True), adv, -math.inf)
+        if self.kept is not None:  # the lower group's rows weigh 0, unless no kept row of the batch has a weight
+            usable = self.kept.gather(1, u) & th.isfinite(adv)
+            adv = th.where(usable | ~usable.any(dim=-1, keepdim=True), adv, -math.inf)
         weights = th.softmax(adv / (1.0 + self.alpha), dim=-1) * b
         loss = -(weights * log_prob).mean(dim=-1)
         if self.expert_bc:

@@ -173,7 +173,8 @@ class DemoDICE(OfflineAlgorithm):
         option: at the first actor update and every N updates after it, Eq. 20's score A_nu / (1 + alpha) is read on
         every union row with the current c and nu, and :func:`split_episodes` sorts D^U's episodes into two groups by
         their mean score (no labels); until the next split the actor's weights are 0 on the rows of the lower group's
-        episodes (a batch with no row of the upper group keeps Eq. 20's weights). c and nu train as in the paper.
+        episodes (a batch with no row of the upper group of nonzero weight keeps Eq. 20's weights). c and nu train as
+        in the paper.
         Each split is one pass over D^U (records ``train/split_episodes_kept``, the share of D^U's episodes kept)
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
@@ -348,11 +349,13 @@ class DemoDICE(OfflineAlgorithm):
         """Eq. 20 on the union batch, plus ``expert_bc_coef`` times BC's loss on the expert batch; records the loss and
         the weights' figures (and ``train/expert_nll``, -mean log pi on the expert batch, when the BC term is on).
 
-        ``kept`` (B,) bool: with ``episode_split_every``, the batch rows of kept episodes; the others weigh 0."""
+        ``kept`` (B,) bool: with ``episode_split_every``, the batch rows of kept episodes; the others weigh 0. A batch
+        with no kept row of nonzero weight (only rows into the absorbing state kept, or none) keeps Eq. 20's weights."""
         log_prob = self.policy.actor.log_prob(union.observations, union.actions)
         adv = adv.detach()
-        if kept is not None:  # no device sync: a batch with no kept row keeps every row
-            adv = th.where(kept | ~kept.any(), adv, -math.inf)
+        if kept is not None:  # no device sync
+            usable = kept & th.isfinite(adv)
+            adv = th.where(usable | ~usable.any(), adv, -math.inf)
         loss, weights = actor_loss(log_prob, adv, self.alpha)
         if self.expert_bc_coef > 0:
             expert_nll = -self.policy.actor.log_prob(expert.observations, expert.actions).mean()
