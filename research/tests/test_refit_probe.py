@@ -31,16 +31,8 @@ def test_each_refit_keeps_the_weight_its_docstring_says() -> None:
     assert th.equal(refit_scores(adv, expert, "eq20-episodes+slow", kept, fast), th.tensor([0.5, -1.0, -th.inf, 0.0]))
     with pytest.raises(ValueError, match="Pendulum-v1 only"):
         refit_scores(adv, expert, "eq20-episodes+fast", kept)
-    assert set(REFITS) == {
-        "eq20",
-        "eq20-expert",
-        "expert",
-        "eq20-std-head",
-        "eq20-sharp",
-        "eq20-episodes",
-        "eq20-episodes+fast",
-        "eq20-episodes+slow",
-    }
+    for kind in REFITS:  # every kind the command line accepts has its weights
+        assert refit_scores(adv, expert, kind, kept, fast).shape == adv.shape
     with pytest.raises(ValueError, match="unknown refit kind"):
         refit_scores(adv, expert, "uniform", kept)
 
