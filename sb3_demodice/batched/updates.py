@@ -24,7 +24,7 @@ from sb3_demodice.common.offline_algorithm import OfflineAlgorithm
 from sb3_demodice.common.policies import _HALF_LOG_2PI, LOG_STD_MAX, LOG_STD_MIN, MEAN_MAX, MEAN_MIN
 from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_NON_EXPERT, Transitions
 from sb3_demodice.demodice import DemoDICE
-from sb3_demodice.demodice.demodice import split_episodes
+from sb3_demodice.demodice.demodice import advantage, split_episodes
 from sb3_demodice.iswbc import ISWBC
 from sb3_demodice.valuedice import ValueDICE
 from sb3_demodice.valuedice.valuedice import _log
@@ -351,9 +351,7 @@ class BatchedDemoDICE(BatchedUpdate):
                 logits = self.net(disc, self.discriminator_inputs(self.union, idx)).squeeze(-1)
                 reward, into_absorbing = self._reward(logits, obs, next_obs)
                 nu_s, nu_next = self.net(nu, obs).squeeze(-1), self.net(nu, next_obs).squeeze(-1)
-                adv = reward + self.gamma * (1.0 - self.union.terminations[idx]) * nu_next - nu_s
-                if into_absorbing is not None:
-                    adv = th.where(into_absorbing, -math.inf, adv)
+                adv = advantage(reward, nu_s, nu_next, self.union.terminations[idx], self.gamma, into_absorbing)
                 parts.append(adv / (1.0 + self.alpha))
         scores = th.cat(parts, dim=1).cpu().numpy()
         shares = []
@@ -389,9 +387,8 @@ class BatchedDemoDICE(BatchedUpdate):
         nu_points = self.net(nu, points).squeeze(-1)
         initial = self.union.initial_observations[draws["initial_idx"]]
         initial_and_next = self.net(nu, th.cat([initial, union_next], dim=1)).squeeze(-1)
-        adv = reward + self.gamma * (1.0 - self.union.terminations[u]) * initial_and_next[:, b:] - nu_points[:, :b]
-        if into_absorbing is not None:
-            adv = th.where(into_absorbing, -math.inf, adv)
+        next_nu, terminations = initial_and_next[:, b:], self.union.terminations[u]
+        adv = advantage(reward, nu_points[:, :b], next_nu, terminations, self.gamma, into_absorbing)
         initial_term = (1.0 - self.gamma.squeeze(-1)) * initial_and_next[:, :b].mean(dim=-1)
         log_mean_exp = (1.0 + self.alpha.squeeze(-1)) * (th.logsumexp(adv / (1.0 + self.alpha), dim=-1) - math.log(b))
         loss = initial_term + log_mean_exp

@@ -35,10 +35,11 @@ def advantage(
     nu: th.Tensor,
     next_nu: th.Tensor,
     terminations: th.Tensor,
-    gamma: float,
+    gamma: float | th.Tensor,
     into_absorbing: th.Tensor | None = None,
 ) -> th.Tensor:
-    """A_nu(s, a) = r(s, a) + gamma * nu(s') - nu(s) (Eq. 11), no bootstrap after a terminal state: five (B,) -> (B,).
+    """A_nu(s, a) = r(s, a) + gamma * nu(s') - nu(s) (Eq. 11), no bootstrap after a terminal state: five (B,) -> (B,),
+    or for K batched members (K, B) each with gamma (K, 1).
 
     With absorbing states nothing terminates and the absorbing state's nu is bootstrapped instead. ``into_absorbing``
     (B,) bool: transitions whose advantage is -inf (weight 0), see :meth:`DemoDICE._reward`.
