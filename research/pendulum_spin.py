@@ -6,7 +6,8 @@ deterministic episodes of the claim's evaluation (``--episodes`` from one vector
 Pendulum-v1 clips it at 8) and ``end_abs_velocity`` (its mean over the last :data:`END` steps: near 0 when the
 pendulum is held up, large when it still spins). ``spinning`` counts the episodes that end above :data:`SPIN` rad/s.
 Once per model, ``expert_rows_fast`` and ``non_expert_rows_fast``: the share of D^U's expert and non-expert rows
-with |theta-dot| >= :data:`research.refit_probe.FAST` (labels serve the report only).
+with |theta-dot| >= :data:`research.refit_probe.FAST` (:func:`research.refit_probe.fast`; labels serve the report
+only).
 
     MINARI_DATASETS_PATH=... python -m research.pendulum_spin --checkpoint A.zip --checkpoint B.zip
 """
@@ -23,7 +24,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from research.actor_probe import saved_models
-from research.refit_probe import FAST
+from research.refit_probe import fast
 from sb3_demodice import DemoDICE
 from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.files import write_text_whole
@@ -71,14 +72,14 @@ def main() -> None:
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     for path, model in saved_models(args.checkpoint, "Pendulum-v1", "M3"):
         union = model.union_data
-        fast, expert = np.abs(union.observations[:, 2]) >= FAST, union.source == SOURCE_EXPERT
+        is_fast, expert = fast(union.observations), union.source == SOURCE_EXPERT
         returns, velocities = episodes(model, args.episodes)
         row = {
             "step": model.num_timesteps,
             "returns": returns,
             **spin_figures(velocities),
-            "expert_rows_fast": round(float(fast[expert].mean()), 4),
-            "non_expert_rows_fast": round(float(fast[~expert].mean()), 4),
+            "expert_rows_fast": round(float(is_fast[expert].mean()), 4),
+            "non_expert_rows_fast": round(float(is_fast[~expert].mean()), 4),
         }
         results[path.stem] = row
         print(json.dumps({path.stem: row}), flush=True)

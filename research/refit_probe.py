@@ -143,14 +143,18 @@ def split_rows(model: DemoDICE, scores: th.Tensor) -> tuple[th.Tensor, dict[str,
     return th.as_tensor(kept), figures
 
 
+def fast(observations: np.ndarray) -> np.ndarray:
+    """Pendulum-v1 rows whose angular velocity |obs[2]| is at least :data:`FAST`: (N, 3) -> (N,) bool."""
+    return np.abs(observations[:, 2]) >= FAST
+
+
 def fast_rows(model: DemoDICE, env_id: str) -> th.Tensor | None:
-    """Pendulum-v1's union buffer rows whose angular velocity |obs[2]| is at least :data:`FAST`: (size,) bool, or
-    None on any other env."""
+    """:func:`fast` on the union buffer's rows: (size,) bool, or None on any other env than Pendulum-v1."""
     if env_id != "Pendulum-v1":
         return None
     union = model.union_data
     pad = np.zeros(len(model.union_buffer) - len(union), dtype=bool)  # absorbing rows (Pendulum-v1 has none)
-    return th.as_tensor(np.r_[np.abs(union.observations[:, 2]) >= FAST, pad])
+    return th.as_tensor(np.r_[fast(union.observations), pad])
 
 
 def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int = 500) -> dict[str, float]:
@@ -176,8 +180,8 @@ def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int =
     if env_id.startswith("HalfCheetah"):
         groups["non_expert_tipped"] = non_expert & (np.abs(union.observations[:, 1]) > 1.0)
     if env_id == "Pendulum-v1":
-        fast = np.abs(union.observations[:, 2]) >= FAST
-        groups["non_expert_fast"], groups["expert_fast"] = non_expert & fast, ~non_expert & fast
+        is_fast = fast(union.observations)
+        groups["non_expert_fast"], groups["expert_fast"] = non_expert & is_fast, ~non_expert & is_fast
     masks = {name: th.as_tensor(np.r_[mask, pad]) for name, mask in groups.items()}
     shares = dict.fromkeys([*groups, "non_expert", "non_expert_mean_pull"], 0.0)
     every_non_expert = buffer.source != SOURCE_EXPERT  # as the refits count it, an absorbing row by its episode
