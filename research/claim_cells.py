@@ -79,6 +79,20 @@ def config(algo: str, env: str) -> dict[str, Any]:
     return entry
 
 
+def member_config(algo: str, spec: RunSpec) -> dict[str, Any]:
+    """A member's constructor arguments: :func:`config` of its env with its label's overrides."""
+    c = {**config(algo, spec.env), **spec.overrides}
+    if isinstance(c["policy_kwargs"], str):  # the zoo's string form, e.g. benchmarks/claim.py's WIDE
+        c["policy_kwargs"] = literal_kwargs(c["policy_kwargs"])
+    return c
+
+
+def task_data(env: str, task: str) -> tuple[Transitions, Transitions]:
+    """The cell's D^E (labelled expert) and D^I (unlabelled), built with task seed 0 as every member's."""
+    expert, imperfect = make_task(task, env, seed=0)
+    return load_transitions(expert, source=SOURCE_EXPERT), load_transitions(imperfect, source=SOURCE_UNKNOWN)
+
+
 Evals = dict[int, dict[str, list[Any]]]
 
 
@@ -190,13 +204,8 @@ def main() -> None:
     if len(algos) != 1:
         raise SystemExit(f"All labels of one batch must be of one algorithm, got {sorted(algos)}.")
     algo = algos.pop()
-    expert, imperfect = make_task(a.task, a.env, seed=0)
-    expert = load_transitions(expert, source=SOURCE_EXPERT)
-    imperfect = load_transitions(imperfect, source=SOURCE_UNKNOWN)
-    configs = [{**config(algo, a.env), **spec.overrides} for spec in specs]
-    for c in configs:  # the zoo's string form, e.g. benchmarks/claim.py's WIDE: policy_kwargs=dict(net_arch=[256, 256])
-        if isinstance(c["policy_kwargs"], str):
-            c["policy_kwargs"] = literal_kwargs(c["policy_kwargs"])
+    expert, imperfect = task_data(a.env, a.task)
+    configs = [member_config(algo, spec) for spec in specs]
     data = data_record(expert, imperfect)
     models, evals, seconds = start_members(ALGOS[algo], a.env, specs, configs, expert, imperfect, data, a.out, a.checkpoints)
     runs = OneByOne(models) if algo == "bcnd" else BatchedRuns(models)

@@ -35,13 +35,11 @@ import numpy as np
 import torch as th
 
 from research.actor_probe import saved_models
-from research.claim_cells import config
+from research.claim_cells import member_config, task_data
 from research.refit_probe import eq20_scores, merge_row
 from sb3_demodice import DemoDICE
 from sb3_demodice.common.losses import self_normalized_weights
-from sb3_demodice.data.loader import load_transitions
-from sb3_demodice.data.tasks import make_task
-from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN
+from sb3_demodice.data.transitions import SOURCE_EXPERT
 from sb3_demodice.demodice.demodice import split_episodes
 from sb3_demodice.zoo.sweep import RunSpec
 
@@ -117,14 +115,12 @@ def episode_figures(model: DemoDICE) -> dict[str, Any]:
 def fresh_models(env_id: str, task: str, label: str, seeds: list[int]) -> Iterator[tuple[str, DemoDICE]]:
     """(name, model) for each seed: a DemoDICE member as ``claim_cells --label label`` builds it (task seed 0, the
     grid's settings with the label's), its buffers built and no update made."""
-    expert, imperfect = make_task(task, env_id, seed=0)
-    expert = load_transitions(expert, source=SOURCE_EXPERT)
-    imperfect = load_transitions(imperfect, source=SOURCE_UNKNOWN)
+    expert, imperfect = task_data(env_id, task)
     for seed in seeds:
         spec = RunSpec(label, env_id, task, seed)
         if spec.base_algo != "demodice":
             raise SystemExit(f"--fresh-label {label}: not a DemoDICE label")
-        model = DemoDICE("MlpPolicy", env_id, expert, imperfect, seed=seed, **{**config("demodice", env_id), **spec.overrides})
+        model = DemoDICE("MlpPolicy", env_id, expert, imperfect, seed=seed, **member_config("demodice", spec))
         model.learn(0)  # builds the buffers; no update
         yield spec.name, model
 
