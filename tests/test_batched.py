@@ -173,7 +173,10 @@ def test_members_that_can_not_share_a_batch_are_refused(pendulum_datasets):
         train_members(BC, "MlpPolicy", "Pendulum-v1", e, r, seeds=[0, 1], beta=[0.0, 0.5], **SMALL)
     with pytest.raises(ValueError, match="whether expert_bc_coef is 0"):
         train_members(DemoDICE, "MlpPolicy", "Pendulum-v1", e, r, seeds=[0, 1], expert_bc_coef=[0.0, 1.0], **SMALL)
-    with pytest.raises(ValueError, match="policy"):
+    split = [DemoDICE("MlpPolicy", "Pendulum-v1", e, r, episode_split_every=every, **SMALL) for every in (0, 10)]
+    with pytest.raises(ValueError, match=r"settings \(episode_split_every: 0 vs 10\)"):
+        BatchedRuns(split)
+    with pytest.raises(ValueError, match=r"policy \(net_arch: \{'pi': \[16, 16\]\} vs \{'pi': \[8\]\}"):
         BatchedRuns(
             [
                 BC("MlpPolicy", "Pendulum-v1", e, r, **SMALL),

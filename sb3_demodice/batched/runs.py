@@ -324,6 +324,14 @@ def batch_key(model: OfflineAlgorithm) -> tuple[Any, ...]:
     return (type(model).__name__, str(model.device), tuple(constructor.items()), shared, model.num_timesteps)
 
 
+def _differences(a: tuple[tuple[str, Any], ...], b: tuple[tuple[str, Any], ...], show: Callable[[Any], str]) -> str:
+    """The entries of two :func:`batch_key` parts (``(name, value)`` pairs) that differ, each value through ``show``,
+    e.g. ``episode_split_every: 0 vs 10000``."""
+    first, second = dict(a), dict(b)
+    names = [n for n in first | second if first.get(n) != second.get(n)]
+    return ", ".join(f"{n}: {show(first.get(n))} vs {show(second.get(n))}" for n in names)
+
+
 def check_batchable(models: Sequence[OfflineAlgorithm]) -> None:
     """Raise a clear error unless the models can share a batch (see :func:`batch_key`)."""
     kinds = {type(m) for m in models}
@@ -335,7 +343,9 @@ def check_batchable(models: Sequence[OfflineAlgorithm]) -> None:
         key = batch_key(model)
         if key != reference:
             differing = [
-                name
+                f"{name} ({_differences(a, b, str if name == 'policy' else repr)})"
+                if name in ("policy", "settings")
+                else f"{name} ({a!r} vs {b!r})"
                 for name, a, b in zip(("algorithm", "device", "policy", "settings", "step"), reference, key, strict=True)
                 if a != b
             ]
