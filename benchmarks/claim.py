@@ -82,12 +82,16 @@ NAMED_OPTIONS: dict[str, Callable[[str], str]] = {
 
 def variant_label(algo: str, env: str) -> str:
     """A sweep entry's label with env-specific values named by their rule: ``demodice@gamma=0.999`` ->
-    ``demodice (gamma=1-1/T)``; any other entry stays as it is."""
+    ``demodice (gamma=1-1/T)``; one at the paper's width gets ``[256, 256]`` in its name (``demodice ([256, 256])``,
+    ``demodice (penalty=0.1,episode split, [256, 256])``, ``bc@beta=0 [256, 256]``); any other entry stays as it is."""
+    if algo.endswith(f"@{WIDE}"):
+        base = variant_label(algo.removesuffix(f"@{WIDE}"), env)
+        if base == "demodice":
+            return "demodice ([256, 256])"
+        return f"{base[:-1]}, [256, 256])" if base.startswith("demodice (") else f"{base} [256, 256]"
     for name, overrides in {**VARIANTS, **NAMED_OPTIONS}.items():
         if algo == f"demodice{overrides(env)}":
             return f"demodice ({name})"
-    if algo == f"demodice@{WIDE}":
-        return "demodice ([256, 256])"
     return algo
 
 

@@ -44,6 +44,9 @@ def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
     assert claim.variant_label(f"demodice@{claim.WIDE}", "HalfCheetah-v5") == "demodice ([256, 256])"
     split = "demodice@discriminator_gradient_penalty=0.1@episode_split_every=10000"  # named, but not in the grid
     assert claim.variant_label(split, "HalfCheetah-v5") == "demodice (penalty=0.1,episode split)"
+    wide_split = claim.variant_label(f"{split}@{claim.WIDE}", "Pendulum-v1")
+    assert wide_split == "demodice (penalty=0.1,episode split, [256, 256])"
+    assert claim.variant_label(f"bc@beta=0.5@{claim.WIDE}", "Pendulum-v1") == "bc@beta=0.5 [256, 256]"
     assert not any("episode_split_every" in s.algo for s in grid)
     wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
     assert sum(claim.WIDE in s.algo for s in wide) == 3
