@@ -152,9 +152,9 @@ def observation_statistics(parts: list[np.ndarray], chunk: int = 65536) -> tuple
     """
     count = sum(len(part) for part in parts)
     total = sum(part[i : i + chunk].sum(axis=0, dtype=np.float64) for part in parts for i in range(0, len(part), chunk))
-    mean = total / count
+    mean = np.asarray(total, dtype=np.float64) / count
     squares = sum(np.square(part[i : i + chunk] - mean).sum(axis=0) for part in parts for i in range(0, len(part), chunk))
-    std = np.sqrt(squares / count)
+    std = np.sqrt(np.asarray(squares, dtype=np.float64) / count)
     if not (np.isfinite(mean).all() and np.isfinite(std).all()):
         raise DataError(f"Observation statistics are not finite (mean {mean.tolist()}, std {std.tolist()}): repair the data.")
     return mean.astype(np.float32), std.astype(np.float32)
