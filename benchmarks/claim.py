@@ -197,6 +197,23 @@ def cell_stat(runs: list[dict[str, Any]], budget: int) -> Stat | None:
     return float(np.mean(scores)), se, len(scores)
 
 
+def bcnd_schedule(result: dict[str, Any]) -> int:
+    """The gradient steps a BCND run is scheduled for, K * M * L (its ``n_policies``, ``n_iterations`` and
+    ``policy_steps``); its last evaluation's step where ``policy_steps`` is not recorded."""
+    conf = result.get("config", {})
+    if "policy_steps" in conf:
+        return int(conf["n_policies"] * conf["n_iterations"] * conf["policy_steps"])
+    return int(result["eval"]["timesteps"][-1])
+
+
+def bcnd_stat(labels: dict[str, list[dict[str, Any]]], budget: int) -> Stat | None:
+    """BCND at ``budget``: its runs (``bcnd`` and ``bcnd@...`` labels) whose schedule ends there. BCND's budget is
+    its schedule (M iterations of K * L steps), so a run's score midway through a longer schedule is not BCND at a
+    smaller budget."""
+    runs = [run for label, group in labels.items() if label.split("@")[0] == "bcnd" for run in group]
+    return cell_stat([run for run in runs if bcnd_schedule(run) == budget], budget)
+
+
 def verdict(demodice: Stat | None, best_bc: Stat | None) -> str:
     """The claim at one budget: where the best BC(beta) is below 60 (BC fails), DemoDICE must reach 80 and lead by 20."""
     if demodice is None or best_bc is None:
@@ -260,7 +277,7 @@ def claim_table(results: list[dict[str, Any]], task: str = "M3", budgets: Sequen
         for budget in budgets:
             demodice = cell_stat(labels.get("demodice", []), budget)
             best = best_bc(labels, budget)
-            others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice", "bcnd")]
+            others = [cell_stat(labels.get(name, []), budget) for name in ("iswbc", "valuedice")] + [bcnd_stat(labels, budget)]
             bc_fails = best[0] if best is not None and best[0][0] < 60 else None  # then each variant gets a verdict
             variants = [
                 f"{label[len('demodice (') : -1]} {_fmt(stat, verdict(stat, bc_fails) if bc_fails else '')}"
@@ -335,7 +352,8 @@ def write_outputs(results_dir: Path, also: Sequence[Path] = (), budgets: Sequenc
     text = "\n\n".join(f"### {task}\n\n{claim_table(results, task, budgets)}" for task in tasks)
     note = (
         f"Score at a budget: mean of the last {LAST_K} evaluations up to it, mean ± s.e. over the seeds that reached it. "
-        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20."
+        "Claim: where the best BC(beta) is below 60, DemoDICE (the paper's settings) reaches 80 and leads it by 20. "
+        "BCND at a budget: its runs whose schedule (M iterations of K x L steps) ends there."
     )
     variants_note = " Where it is below 60, each DemoDICE variant's verdict by the same rule is in its brackets."
     write_text_whole(results_dir / "claim.md", f"{text}\n\n{note}{variants_note}\n")

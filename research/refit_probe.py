@@ -26,6 +26,10 @@ run's batch size, each batch's loss Eq. 20's (weights exp(adv / (1 + alpha)) nor
   control). A diagnostic that reads the state, not a method: whether the split's cost there comes from the fast
   (spinning) states, where the expert's rows are few and Eq. 20's weight sits mostly on non-expert rows.
 
+``--actor-net-arch`` and ``--actor-learning-rate`` give the fresh actor another width (a new actor of that layout,
+log-std a vector) or Adam step size than the run's; the row's kind is then named with them (:func:`refit_key`), e.g.
+``eq20@net_arch=[64, 64]``: whether an actor's falls on fixed weights come from its width or its step size.
+
 If ``eq20`` falls as the saved actor does and ``eq20-expert`` does not, the falls come from the non-expert rows'
 weight; if both fall and ``expert`` does not, from where the weight sits among expert rows; if all three fall, from
 the cloning itself. Reported at each of ``--eval-at`` (and for the saved actor, as ``saved``): ``returns`` of
@@ -210,6 +214,16 @@ def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
     }
 
 
+def refit_key(kind: str, net_arch: list[int] | None = None, learning_rate: float | None = None) -> str:
+    """The name a refit's figures are stored under: ``kind``, then ``@net_arch=[...]`` and ``@lr=...`` where the fresh
+    actor's width or step size is not the run's."""
+    return (
+        kind
+        + (f"@net_arch={net_arch}" if net_arch is not None else "")
+        + (f"@lr={learning_rate:g}" if learning_rate is not None else "")
+    )
+
+
 def refit(
     model: DemoDICE,
     adv: th.Tensor,
@@ -219,26 +233,34 @@ def refit(
     eval_at: list[int],
     env_id: str,
     episodes: int,
+    net_arch: list[int] | None = None,
+    learning_rate: float | None = None,
 ) -> dict[str, Any]:
     """A fresh actor trained on ``kind``'s weights (module docstring); its figures at each step of ``eval_at``.
 
     ``adv`` (size,): :func:`eq20_scores`; ``masks``: the union buffer's expert-labelled rows, the rows
-    :func:`split_rows` keeps and :func:`fast_rows`, (size,) bool each (the last None off Pendulum-v1).
+    :func:`split_rows` keeps and :func:`fast_rows`, (size,) bool each (the last None off Pendulum-v1). ``net_arch``
+    and ``learning_rate``: the fresh actor's hidden layers and Adam step size where not the run's (None).
     """
     buffer, policy = model.union_buffer, model.policy
     saved_actor = policy.actor
-    if kind == "eq20-std-head":  # predict() reads policy.actor: the new actor stands in for this kind only
+    if kind == "eq20-std-head" or net_arch is not None:  # predict() reads policy.actor: the new actor stands in here
         policy.actor = SquashedGaussianActor(
-            policy.net_obs_dim, policy.action_dim, policy.net_arch["pi"], policy.activation_fn, True
+            policy.net_obs_dim,
+            policy.action_dim,
+            policy.net_arch["pi"] if net_arch is None else net_arch,
+            policy.activation_fn,
+            kind == "eq20-std-head",
         )
     actor = policy.actor
     scores = refit_scores(adv, masks[0], kind, masks[1], masks[2])
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
-    optimizer = th.optim.Adam(actor.parameters(), lr=model.actor_lr_schedule(1.0))  # the run's actor learning rate
+    lr = model.actor_lr_schedule(1.0) if learning_rate is None else learning_rate  # the run's actor learning rate
+    optimizer = th.optim.Adam(actor.parameters(), lr=lr)
     generator = th.Generator().manual_seed(seed)
     out: dict[str, Any] = {}
-    non_expert_share, start = 0.0, time.perf_counter()
+    name, non_expert_share, start = refit_key(kind, net_arch, learning_rate), 0.0, time.perf_counter()
     for step in range(1, steps + 1):
         idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
         while th.isinf(scores[idx]).all():  # no row of this batch has weight (only with the masked kinds): draw again
@@ -254,7 +276,7 @@ def refit(
             figures = {**evaluate(model, env_id, episodes), "batch_non_expert_share": round(non_expert_share / step, 4)}
             out[str(step)] = figures
             print(
-                json.dumps({"refit": kind, "step": step, "seconds": round(time.perf_counter() - start), **figures}), flush=True
+                json.dumps({"refit": name, "step": step, "seconds": round(time.perf_counter() - start), **figures}), flush=True
             )
     policy.actor = saved_actor
     return out
@@ -338,7 +360,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="then draw the JSON's rows (module docstring) here")
+    parser.add_argument("--actor-net-arch", metavar="64,64", help="the fresh actor's hidden layers (default: the run's)")
+    parser.add_argument("--actor-learning-rate", type=float, help="the fresh actor's Adam step size (default: the run's)")
     args = parser.parse_args()
+    net_arch = [int(width) for width in args.actor_net_arch.split(",")] if args.actor_net_arch else None
     kinds = [kind for kind in args.refit.split(",") if kind]  # --refit '': the saved actor's figures only
     unknown = sorted(set(kinds) - set(REFITS))
     if unknown:
@@ -363,10 +388,10 @@ def main() -> None:
         merge_row(args.out, key, row)
         masks = (expert_rows, kept, fast_rows(model, args.env))
         for kind in kinds:
-            row[kind] = {
-                **row.get(kind, {}),
-                **refit(model, adv, masks, kind, args.steps, eval_at, args.env, args.episodes),
-            }
+            lr = args.actor_learning_rate
+            figures = refit(model, adv, masks, kind, args.steps, eval_at, args.env, args.episodes, net_arch, lr)
+            name = refit_key(kind, net_arch, lr)
+            row[name] = {**row.get(name, {}), **figures}
             merge_row(args.out, key, row)
     if args.plot is not None:
         plot(json.loads(args.out.read_text()), args.plot)

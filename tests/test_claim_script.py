@@ -82,6 +82,18 @@ def test_claim_table_verdicts(claim: ModuleType) -> None:
     assert ("Pendulum-v1", "300k") not in rows  # no run reached it
 
 
+def test_bcnd_is_read_at_the_end_of_its_schedule(claim: ModuleType) -> None:
+    short = [result("Pendulum-v1", "bcnd", s, [20.0] * 3) for s in range(2)]  # K * M * L = 30k
+    long = [result("Pendulum-v1", "bcnd@policy_steps=4000", s, [float(i) for i in range(10)]) for s in range(2)]
+    for run in short + long:
+        run["config"] = {"n_policies": 5, "n_iterations": 5, "policy_steps": 1200 if run["label"] == "bcnd" else 4000}
+    results = [*short, *long, *(result("Pendulum-v1", "bc@beta=0", s, [40.0] * 10) for s in range(2))]
+    rows = {line.split("|")[2].strip(): line.split("|")[7].strip() for line in claim.claim_table(results).splitlines()[2:]}
+    assert rows["30k"] == "20.0 ± 0.0 (n=2)"  # the 100k schedule's 30k evaluations are not BCND at 30k
+    assert rows["50k"] == "-"  # no schedule ends there, though the 100k one passed it
+    assert rows["100k"] == "8.0 ± 0.0 (n=2)"  # its evaluations at 80k, 90k and 100k
+
+
 def test_claim_table_at_the_budgets_asked_for(claim: ModuleType) -> None:
     assert claim.parse_budgets("150k, 50000,1e6,150k,") == (50_000, 150_000, 1_000_000)
     for bad, why in (("15.5k", "multiple of 1000"), ("ten", "not a number"), ("-50k", "multiple of 1000"), (",", "no budget")):

@@ -9,7 +9,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from research.refit_probe import REFITS, merge_row, refit_scores, reinitialise
+from research.refit_probe import REFITS, merge_row, refit_key, refit_scores, reinitialise
 from sb3_demodice.common.losses import self_normalized_weights
 from sb3_demodice.common.policies import SquashedGaussianActor
 
@@ -59,3 +59,10 @@ def test_merge_row_keeps_the_rows_other_processes_wrote(tmp_path: Path) -> None:
     merge_row(out, "b", {"saved": 2})
     merge_row(out, "a", {"saved": 3})  # a row is replaced whole, the others stay
     assert json.loads(out.read_text()) == {"a": {"saved": 3}, "b": {"saved": 2}}
+
+
+def test_a_refit_of_another_width_or_step_size_is_stored_apart() -> None:
+    assert refit_key("eq20") == "eq20"  # the run's actor: the names earlier rows were stored under
+    assert refit_key("eq20", [64, 64]) == "eq20@net_arch=[64, 64]"
+    assert refit_key("eq20", None, 3e-5) == "eq20@lr=3e-05"
+    assert refit_key("eq20", [64, 64], 3e-5) == "eq20@net_arch=[64, 64]@lr=3e-05"
