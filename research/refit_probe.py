@@ -349,6 +349,44 @@ def plot(results: dict[str, Any], png: Path) -> None:
     plt.close(fig)
 
 
+def plot_steps(results: dict[str, Any], png: Path) -> None:
+    """Each refit's score against its steps, one panel per saved model (``results``' rows), one line per refit kind;
+    the saved actor's score as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    refitted = [row for row in results.values() if any(kind.startswith(REFITS) for kind in row)]
+    rows = sorted(refitted, key=lambda row: row["checkpoint"])
+    columns = min(3, len(rows))
+    fig, axes = plt.subplots(
+        -(-len(rows) // columns), columns, figsize=(4.6 * columns, 3.4 * -(-len(rows) // columns)), sharey=True, squeeze=False
+    )
+    kinds = sorted({kind for row in rows for kind in row if kind.startswith(REFITS)})
+    colors = {kind: plt.get_cmap("tab10")(i % 10) for i, kind in enumerate(kinds)}
+    for ax, row in zip(np.ravel(axes), rows, strict=False):
+        for kind in kinds:
+            if kind in row:
+                steps = sorted(row[kind], key=int)
+                ax.plot([int(step) / 1000 for step in steps], [row[kind][step]["score"] for step in steps], "o-", ms=3,
+                        color=colors[kind], label=f"{kind} (the run's actor)" if kind in REFITS else kind)  # fmt: skip
+        ax.axhline(row["saved"]["score"], color="gray", ls="--", lw=1, label="saved actor")
+        label, *_, seed = row["checkpoint"].removesuffix(".zip").split("__")  # <label>__<env>__<task>__seed<n>
+        ax.set_title(f"{label}, {seed}, at {row['step'] // 1000}k", fontsize=8)
+        ax.set_xlabel("refit steps (k)")
+        ax.set_ylabel("normalized score")
+    for ax in np.ravel(axes)[len(rows) :]:
+        ax.set_visible(False)
+    handles = {label: handle for ax in np.ravel(axes) for handle, label in zip(*ax.get_legend_handles_labels(), strict=True)}
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles), frameon=False, fontsize=8)
+    fig.suptitle("Fresh actors on a saved model's frozen Eq. 20 weights: score against refit steps")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    with whole_file(png) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="HalfCheetah-v5")
@@ -360,6 +398,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON the rows are merged into")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="then draw the JSON's rows (module docstring) here")
+    parser.add_argument("--plot-steps", type=Path, metavar="PNG", help="then draw each refit's score against its steps")
     parser.add_argument("--actor-net-arch", metavar="64,64", help="the fresh actor's hidden layers (default: the run's)")
     parser.add_argument("--actor-learning-rate", type=float, help="the fresh actor's Adam step size (default: the run's)")
     args = parser.parse_args()
@@ -370,8 +409,8 @@ def main() -> None:
         parser.error(f"--refit {','.join(unknown)}: unknown; use some of {','.join(REFITS)}")
     eval_at = sorted({int(step) for step in args.eval_at.split(",")} | {args.steps})
     th.set_num_threads(1)
-    if not args.checkpoint and args.plot is None:
-        parser.error("nothing to do: give --checkpoint (a saved model to probe) or --plot (draw the JSON's rows)")
+    if not args.checkpoint and args.plot is None and args.plot_steps is None:
+        parser.error("nothing to do: give --checkpoint (a model to probe), --plot or --plot-steps (draw the JSON's rows)")
     for path, model in saved_models(args.checkpoint, args.env, args.task):
         key = f"{args.env}-{args.task}-{path.stem}-step{model.num_timesteps}"
         results = json.loads(args.out.read_text()) if args.out.exists() else {}
@@ -395,6 +434,8 @@ def main() -> None:
             merge_row(args.out, key, row)
     if args.plot is not None:
         plot(json.loads(args.out.read_text()), args.plot)
+    if args.plot_steps is not None:
+        plot_steps(json.loads(args.out.read_text()), args.plot_steps)
 
 
 if __name__ == "__main__":
