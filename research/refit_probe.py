@@ -37,7 +37,8 @@ the cloning itself. Reported at each of ``--eval-at`` (and for the saved actor, 
 ``score`` (their mean normalized score against the expert dataset's reference, as the claim's), ``running``
 (episodes above 6,000: the expert's gait held to the end) and ``batch_non_expert_share`` (the mean share of a
 batch's weight on non-expert rows over the refit's batches so far). Once per checkpoint, as ``leak``: where the saved
-weights' non-expert share sits, by step of the episode and (HalfCheetah) on tipped states (:func:`leak_figures`).
+weights' non-expert share sits, by step of the episode and (HalfCheetah) on tipped states (:func:`leak_figures`);
+as ``ess``: how many of a batch's rows its weights rest on (:func:`batch_ess`).
 
     MINARI_DATASETS_PATH=... python -m research.refit_probe --checkpoint A.zip --steps 300000 --eval-at 100000,300000
 """
@@ -200,6 +201,20 @@ def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int =
         shares["non_expert_mean_pull"] += float(pull[every_non_expert[idx].numpy()].sum() / pull.sum()) / batches
     rows = {f"{name}_rows": round(float(mask.mean()), 4) for name, mask in groups.items()}
     return {**{name: round(share, 4) for name, share in shares.items()}, **rows}
+
+
+def batch_ess(model: DemoDICE, scores: th.Tensor, batches: int = 500) -> dict[str, float]:
+    """How many rows a batch's Eq. 20 weights rest on: over ``batches`` uniform union batches (B rows each), the
+    effective sample size (sum w)^2 / sum w^2 as a share of B (mean, and its 10th percentile), and the largest single
+    row's share of a batch's weight (mean). ``scores``: (size,) from :func:`eq20_scores`."""
+    generator = th.Generator().manual_seed(0)
+    ess, top = [], []
+    for _ in range(batches):
+        weights = self_normalized_weights(scores[th.randint(len(scores), (model.batch_size,), generator=generator)])
+        ess.append(float(weights.sum() ** 2 / (weights**2).sum()) / model.batch_size)
+        top.append(float(weights.max() / weights.sum()))
+    return {"ess_share": round(float(np.mean(ess)), 4), "ess_share_p10": round(float(np.quantile(ess, 0.1)), 4),
+            "top_row_share": round(float(np.mean(top)), 4)}  # fmt: skip
 
 
 def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
@@ -421,6 +436,9 @@ def main() -> None:
         if "leak" not in row:
             row["leak"] = leak_figures(model, adv, args.env)
             print(json.dumps({"leak": path.name, **row["leak"]}), flush=True)
+        if "ess" not in row:
+            row["ess"] = batch_ess(model, adv)
+            print(json.dumps({"ess": path.name, **row["ess"]}), flush=True)
         if "saved" not in row:
             row["saved"] = evaluate(model, args.env, args.episodes)
             print(json.dumps({"saved": path.name, **row["saved"]}), flush=True)

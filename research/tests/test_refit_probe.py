@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, cast
 
 import pytest
 import torch as th
 from torch import nn
 
-from research.refit_probe import REFITS, merge_row, refit_key, refit_scores, reinitialise
+from research.refit_probe import REFITS, batch_ess, merge_row, refit_key, refit_scores, reinitialise
 from sb3_demodice.common.losses import self_normalized_weights
 from sb3_demodice.common.policies import SquashedGaussianActor
 
@@ -66,3 +68,11 @@ def test_a_refit_of_another_width_or_step_size_is_stored_apart() -> None:
     assert refit_key("eq20", [64, 64]) == "eq20@net_arch=[64, 64]"
     assert refit_key("eq20", None, 3e-5) == "eq20@lr=3e-05"
     assert refit_key("eq20", [64, 64], 3e-5) == "eq20@net_arch=[64, 64]@lr=3e-05"
+
+
+def test_batch_ess_counts_the_rows_a_batch_rests_on() -> None:
+    model = cast(Any, SimpleNamespace(batch_size=8))
+    even = batch_ess(model, th.zeros(100), batches=20)
+    assert even == {"ess_share": 1.0, "ess_share_p10": 1.0, "top_row_share": 0.125}  # equal weights: every row counts
+    peaked = batch_ess(model, th.tensor([50.0] + [0.0] * 3), batches=200)  # one row of four outweighs the rest
+    assert peaked["ess_share"] < 0.5 and peaked["top_row_share"] > 0.5
