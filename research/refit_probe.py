@@ -271,7 +271,7 @@ def refit(
     scores = refit_scores(adv, masks[0], kind, masks[1], masks[2])
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
-    lr = model.actor_lr_schedule(1.0) if learning_rate is None else learning_rate  # the run's actor learning rate
+    lr = model.actor_lr_schedule(1.0) if learning_rate is None else learning_rate  # the run's, unless given
     optimizer = th.optim.Adam(actor.parameters(), lr=lr)
     generator = th.Generator().manual_seed(seed)
     out: dict[str, Any] = {}
