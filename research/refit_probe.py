@@ -50,6 +50,7 @@ import fcntl
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -162,6 +163,16 @@ def fast_rows(model: DemoDICE, env_id: str) -> th.Tensor | None:
     return th.as_tensor(np.r_[fast(union.observations), pad])
 
 
+def uniform_batches(model: DemoDICE, scores: th.Tensor, batches: int) -> Iterator[tuple[th.Tensor, th.Tensor]]:
+    """``batches`` uniform union batches of the run's batch size, drawn from a generator seeded 0 (the same draws for
+    every figure of a model): each batch's row indices (B,) and Eq. 20 weights (B,), normalised to mean 1 in it.
+    ``scores``: (size,) from :func:`eq20_scores`."""
+    generator = th.Generator().manual_seed(0)
+    for _ in range(batches):
+        idx = th.randint(len(scores), (model.batch_size,), generator=generator)
+        yield idx, self_normalized_weights(scores[idx])
+
+
 def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int = 500) -> dict[str, float]:
     """Where Eq. 20's weight on non-expert rows sits, in the quantity the actor sees: over ``batches`` uniform union
     batches, the mean share of a batch's weight (normalised within it) held by non-expert rows at steps 0-9, 10-99
@@ -190,10 +201,8 @@ def leak_figures(model: DemoDICE, scores: th.Tensor, env_id: str, batches: int =
     masks = {name: th.as_tensor(np.r_[mask, pad]) for name, mask in groups.items()}
     shares = dict.fromkeys([*groups, "non_expert", "non_expert_mean_pull"], 0.0)
     every_non_expert = buffer.source != SOURCE_EXPERT  # as the refits count it, an absorbing row by its episode
-    generator = th.Generator().manual_seed(0)
-    for _ in range(batches):
-        idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
-        weights = self_normalized_weights(scores[idx]) / model.batch_size
+    for idx, weights in uniform_batches(model, scores, batches):
+        weights = weights / model.batch_size
         for name, mask in masks.items():
             shares[name] += float(weights[mask[idx]].sum()) / batches
         pull = mean_pull(model, idx, weights.numpy())
@@ -207,10 +216,8 @@ def batch_ess(model: DemoDICE, scores: th.Tensor, batches: int = 500) -> dict[st
     """How many rows a batch's Eq. 20 weights rest on: over ``batches`` uniform union batches (B rows each), the
     effective sample size (sum w)^2 / sum w^2 as a share of B (mean, and its 10th percentile), and the largest single
     row's share of a batch's weight (mean). ``scores``: (size,) from :func:`eq20_scores`."""
-    generator = th.Generator().manual_seed(0)
     ess, top = [], []
-    for _ in range(batches):
-        weights = self_normalized_weights(scores[th.randint(len(scores), (model.batch_size,), generator=generator)])
+    for _, weights in uniform_batches(model, scores, batches):
         ess.append(float(weights.sum() ** 2 / (weights**2).sum()) / model.batch_size)
         top.append(float(weights.max() / weights.sum()))
     return {"ess_share": round(float(np.mean(ess)), 4), "ess_share_p10": round(float(np.quantile(ess, 0.1)), 4),
@@ -375,9 +382,8 @@ def plot_steps(results: dict[str, Any], png: Path) -> None:
     refitted = [row for row in results.values() if any(kind.startswith(REFITS) for kind in row)]
     rows = sorted(refitted, key=lambda row: row["checkpoint"])
     columns = min(3, len(rows))
-    fig, axes = plt.subplots(
-        -(-len(rows) // columns), columns, figsize=(4.6 * columns, 3.4 * -(-len(rows) // columns)), sharey=True, squeeze=False
-    )
+    lines = -(-len(rows) // columns)
+    fig, axes = plt.subplots(lines, columns, figsize=(4.6 * columns, 3.4 * lines), sharey=True, squeeze=False)
     kinds = sorted({kind for row in rows for kind in row if kind.startswith(REFITS)})
     colors = {kind: plt.get_cmap("tab10")(i % 10) for i, kind in enumerate(kinds)}
     for ax, row in zip(np.ravel(axes), rows, strict=False):
@@ -418,6 +424,7 @@ def main() -> None:
     parser.add_argument("--actor-learning-rate", type=float, help="the fresh actor's Adam step size (default: the run's)")
     args = parser.parse_args()
     net_arch = [int(width) for width in args.actor_net_arch.split(",")] if args.actor_net_arch else None
+    lr = args.actor_learning_rate
     kinds = [kind for kind in args.refit.split(",") if kind]  # --refit '': the saved actor's figures only
     unknown = sorted(set(kinds) - set(REFITS))
     if unknown:
@@ -445,7 +452,6 @@ def main() -> None:
         merge_row(args.out, key, row)
         masks = (expert_rows, kept, fast_rows(model, args.env))
         for kind in kinds:
-            lr = args.actor_learning_rate
             figures = refit(model, adv, masks, kind, args.steps, eval_at, args.env, args.episodes, net_arch, lr)
             name = refit_key(kind, net_arch, lr)
             row[name] = {**row.get(name, {}), **figures}
