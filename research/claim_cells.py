@@ -34,6 +34,7 @@ from sb3_demodice.data.storage import dataset_id
 from sb3_demodice.data.tasks import make_task, normalized_score
 from sb3_demodice.data.transitions import SOURCE_EXPERT, SOURCE_UNKNOWN, Transitions
 from sb3_demodice.files import write_text_whole
+from sb3_demodice.provenance import run_environment
 from sb3_demodice.zoo.sweep import LAST_K, RunSpec
 
 #: The evaluation record of one member: steps, per-episode returns and scores, mean score per evaluation.
@@ -149,6 +150,29 @@ def start_members(
     return models, evals, seconds
 
 
+def environment_history(
+    out: Path, specs: list[RunSpec], steps: list[int], current: dict[str, Any]
+) -> list[list[dict[str, Any]]]:
+    """Each member's JSON ``environments``: what its updates were made with (``current``: :func:`run_environment`),
+    one entry per stretch, ``{"from_step", "versions", "cpu_capability"}``. ``steps``: each member's step now. A
+    new member (step 0) starts one at step 0; a continued one keeps its JSON's (``None`` values for a run from before
+    the record) and adds ``current`` where it differs from the last, saying so: from there on the run is not
+    bit-for-bit what one uninterrupted run would be."""
+    histories = []
+    for spec, step in zip(specs, steps, strict=True):
+        if step == 0:
+            histories.append([{"from_step": 0, **current}])
+            continue
+        history = json.loads((out / f"{spec.name}.json").read_text()).get("environments")
+        history = list(history or [{"from_step": 0, "versions": None, "cpu_capability": None}])
+        if {k: v for k, v in history[-1].items() if k != "from_step"} != current:
+            before = "unrecorded ones" if history[-1]["versions"] is None else "other ones"
+            print(f"{spec.name}: continued from step {step} with package versions and CPU kernels after {before}", flush=True)
+            history.append({"from_step": step, **current})
+        histories.append(history)
+    return histories
+
+
 def write_members(
     out: Path,
     checkpoints: Path | None,
@@ -159,9 +183,10 @@ def write_members(
     evals: Evals,
     seconds: float,
     data: dict[str, dict[str, Any]],
+    environments: list[list[dict[str, Any]]],
 ) -> None:
-    """Each member's claim-format JSON into ``out`` (``data``: :func:`data_record`) and, with ``checkpoints``, its
-    model there."""
+    """Each member's claim-format JSON into ``out`` (``data``: :func:`data_record`; ``environments``:
+    :func:`environment_history`) and, with ``checkpoints``, its model there."""
     out.mkdir(parents=True, exist_ok=True)
     for i, (spec, model) in enumerate(zip(specs, runs.models, strict=True)):
         result = {
@@ -179,6 +204,7 @@ def write_members(
             "seconds": seconds,
             "batched_members": len(specs) if isinstance(runs, BatchedRuns) else 1,
             "data": data,
+            "environments": environments[i],
             "errors": {str(k): str(v) for k, v in runs.errors.items() if k == i},
         }
         write_text_whole(out / f"{spec.name}.json", json.dumps(result, indent=1))
@@ -208,6 +234,7 @@ def main() -> None:
     configs = [member_config(algo, spec) for spec in specs]
     data = data_record(expert, imperfect)
     models, evals, seconds = start_members(ALGOS[algo], a.env, specs, configs, expert, imperfect, data, a.out, a.checkpoints)
+    environments = environment_history(a.out, specs, [m.num_timesteps for m in models], run_environment())
     runs = OneByOne(models) if algo == "bcnd" else BatchedRuns(models)
     start = time.perf_counter() - seconds
     ref = dataset_id(a.env, "expert")
@@ -233,7 +260,8 @@ def main() -> None:
             f"({time.perf_counter() - start:.0f} s)",
             flush=True,
         )
-        write_members(a.out, a.checkpoints, specs, a.steps, configs, runs, evals, time.perf_counter() - start, data)
+        seconds = time.perf_counter() - start
+        write_members(a.out, a.checkpoints, specs, a.steps, configs, runs, evals, seconds, data, environments)
 
 
 if __name__ == "__main__":

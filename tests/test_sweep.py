@@ -90,7 +90,7 @@ def test_local_sweep_writes_results_and_resumes(tmp_path: Path, pendulum_dataset
     assert result["eval"]["timesteps"] == [50, 100]
     assert len(result["eval"]["normalized_scores"][0]) == 1
     assert result["final_normalized_score"] == pytest.approx(sum(result["eval"]["mean_normalized_score"]) / 2)
-    assert {"torch", "rl_zoo3", "stable-baselines3"} <= set(result["versions"])
+    assert {"torch", "rl_zoo3", "stable-baselines3"} <= set(result["versions"]) and result["cpu_capability"]
     # no machine paths: the run folder is stored relative to the log folder, no host name
     assert not Path(result["run_dir"]).is_absolute() and "host" not in result
     assert (sweep.log_folder / result["run_dir"] / "evaluations.npz").is_file()

@@ -4,7 +4,6 @@ Minari datasets on this machine (``sb3-demodice collect``). Storage (ids, the at
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from sb3_demodice.data.storage import (
     write_dataset,
 )
 from sb3_demodice.data.transitions import DataError
+from sb3_demodice.provenance import package_versions
 
 if TYPE_CHECKING:
     from minari.data_collector import EpisodeBuffer
@@ -227,15 +227,8 @@ def _existing_report(dataset_id_: str) -> DatasetReport:
     return DatasetReport(dataset_id_, dataset.total_episodes, dataset.total_steps, float(returns.mean()), reused=True)
 
 
-def _versions() -> dict[str, str]:
-    import importlib.metadata
-
-    names = ("sb3-demodice", "stable-baselines3", "gymnasium", "minari", "mujoco", "torch", "numpy")
-    versions = {}
-    for name in names:
-        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-            versions[name] = importlib.metadata.version(name)
-    return versions
+#: The packages a dataset's metadata records the versions of.
+DATA_PACKAGES = ("sb3-demodice", "stable-baselines3", "gymnasium", "minari", "mujoco", "torch", "numpy")
 
 
 def collect(
@@ -504,7 +497,7 @@ def _write(
     import warnings
 
     start = time.perf_counter()
-    versions = _versions()
+    versions = package_versions(DATA_PACKAGES)
     n_steps = sum(len(episode.actions) for episode in episodes)
     print(f"Writing {dataset_id_}: {len(episodes)} episodes, {n_steps} steps ...", flush=True)
     with warnings.catch_warnings():  # Minari asks for an author email: the package has none

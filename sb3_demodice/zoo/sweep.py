@@ -17,7 +17,6 @@ plots and tables; ``bc@beta=0@batch_size=128`` sets two. This is how the paper's
 from __future__ import annotations
 
 import contextlib
-import importlib.metadata
 import json
 import os
 import re
@@ -35,6 +34,7 @@ import yaml
 from sb3_demodice.common.extras import require
 from sb3_demodice.data.storage import datasets_root
 from sb3_demodice.files import write_text_whole
+from sb3_demodice.provenance import run_environment
 from sb3_demodice.zoo.safe_yaml import load_zoo_yaml
 
 #: Environment variables a Ray worker takes from the driver (a separately started cluster does not inherit them).
@@ -42,8 +42,6 @@ RAY_FORWARDED_ENV = ("MINARI_DATASETS_PATH", "SB3_DEMODICE_CACHE")
 
 #: Final score: mean over this many last evaluations (one 10-episode evaluation is noisy).
 LAST_K = 3
-
-_VERSIONED = ("sb3-demodice", "stable-baselines3", "rl_zoo3", "torch", "gymnasium", "minari", "numpy", "optuna")
 
 
 @dataclass(frozen=True)
@@ -188,14 +186,6 @@ def grid(
     return [RunSpec(a, e, t, s, **kwargs) for a in algos for e in envs for t in tasks for s in seeds]
 
 
-def _versions() -> dict[str, str]:
-    versions = {}
-    for name in _VERSIONED:
-        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-            versions[name] = importlib.metadata.version(name)
-    return versions
-
-
 def run_result(run_dir: str | Path, last_k: int = LAST_K) -> dict[str, Any]:
     """The result of one rl-zoo run folder (``evaluations.npz`` with ``normalized_scores``, ``<env>/config.yml``).
 
@@ -248,7 +238,7 @@ def run_one(spec: RunSpec, log_folder: str | Path, last_k: int = LAST_K) -> dict
         (run_dir,) = zoo.train(spec.zoo_argv(folder))
     result = run_result(run_dir, last_k)
     result.update(
-        name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), versions=_versions(),
+        name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), **run_environment(),
         seconds=time.perf_counter() - start,
     )  # fmt: skip
     return result
@@ -299,7 +289,7 @@ def run_group(specs: Sequence[RunSpec], log_folder: str | Path, last_k: int = LA
             continue
         result = run_result(outcome, last_k)
         result.update(
-            name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), versions=_versions(),
+            name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), **run_environment(),
             seconds=seconds / len(specs), batched_with=[s.name for s in specs if s is not spec],
         )  # fmt: skip
         results.append(result)
