@@ -212,6 +212,24 @@ def write_members(
             model.save(checkpoints / f"{spec.name}.zip")
 
 
+def evaluate_members(models: list[OfflineAlgorithm], specs: list[RunSpec], env: str, episodes: int, evals: Evals) -> None:
+    """Add each member's evaluation to ``evals``: ``episodes`` deterministic episodes from env seed 1000 + its seed,
+    scored against the env's expert data, as every claim run is."""
+    ref = dataset_id(env, "expert")
+    for i, model in enumerate(models):
+        venv = make_vec_env(env, n_envs=1, seed=1000 + specs[i].seed)
+        episode_returns, _ = evaluate_policy(
+            model, venv, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True
+        )
+        returns = np.asarray(episode_returns, dtype=np.float64)  # (episodes,)
+        scores = normalized_score(ref, returns)
+        e = evals[i]
+        e["timesteps"].append(model.num_timesteps)
+        e["returns"].append(list(map(float, returns)))
+        e["normalized_scores"].append(list(map(float, scores)))
+        e["mean_normalized_score"].append(float(np.mean(scores)))
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--env", required=True)
@@ -237,23 +255,11 @@ def main() -> None:
     environments = environment_history(a.out, specs, [m.num_timesteps for m in models], run_environment())
     runs = OneByOne(models) if algo == "bcnd" else BatchedRuns(models)
     start = time.perf_counter() - seconds
-    ref = dataset_id(a.env, "expert")
     while runs.models[0].num_timesteps < a.steps:
         if not advance(runs, a.eval):
             print(f"{a.env} {a.task} {algo}: training ends at step {runs.models[0].num_timesteps} (its own end)", flush=True)
             break
-        for i, model in enumerate(runs.models):
-            venv = make_vec_env(a.env, n_envs=1, seed=1000 + specs[i].seed)
-            episode_returns, _ = evaluate_policy(
-                model, venv, n_eval_episodes=a.episodes, deterministic=True, return_episode_rewards=True
-            )
-            returns = np.asarray(episode_returns, dtype=np.float64)  # (episodes,)
-            scores = normalized_score(ref, returns)
-            e = evals[i]
-            e["timesteps"].append(model.num_timesteps)
-            e["returns"].append(list(map(float, returns)))
-            e["normalized_scores"].append(list(map(float, scores)))
-            e["mean_normalized_score"].append(float(np.mean(scores)))
+        evaluate_members(runs.models, specs, a.env, a.episodes, evals)
         line = " ".join(f"{evals[i]['mean_normalized_score'][-1]:.1f}" for i in evals)
         print(
             f"{a.env} {a.task} {algo} x{len(specs)} step {runs.models[0].num_timesteps}: {line} "

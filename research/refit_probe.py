@@ -24,7 +24,14 @@ run's batch size, each batch's loss Eq. 20's (weights exp(adv / (1 + alpha)) nor
 - ``eq20-episodes+fast`` and ``eq20-episodes+slow`` (Pendulum-v1 only): the saved weights on the split's rows plus
   every other row whose angular velocity |obs[2]| is at least ``FAST`` (``+fast``), or below it (``+slow``, the
   control). A diagnostic that reads the state, not a method: whether the split's cost there comes from the fast
-  (spinning) states, where the expert's rows are few and Eq. 20's weight sits mostly on non-expert rows.
+  (spinning) states, where the expert's rows are few and Eq. 20's weight sits mostly on non-expert rows;
+- ``eq20-episodes-even-fast`` and ``eq20-episodes-even-slow`` (Pendulum-v1 only): the split's rows with their saved
+  weights, except that the kept fast rows (``-even-fast``) or the kept slow rows (``-even-slow``, the control) each
+  get the kept rows' mean weight: whether the split's actor needs Eq. 20's weight on the fast states (where the
+  swing-up is braked at the top) to be as large as those states' share of the rows;
+- ``eq20-warm-episodes``: ``eq20`` for the first :data:`WARM_STEPS` steps, then ``eq20-episodes``: whether an actor
+  that first fits every row's weight (the random episodes' fast rows among them) and then the split's rows only
+  ends where one that sees the split's rows from its first step does.
 
 ``--actor-net-arch`` and ``--actor-learning-rate`` give the fresh actor another width (a new actor of that layout,
 log-std a vector) or Adam step size than the run's; the row's kind is then named with them (:func:`refit_key`), e.g.
@@ -38,7 +45,11 @@ the cloning itself. Reported at each of ``--eval-at`` (and for the saved actor, 
 (episodes above 6,000: the expert's gait held to the end) and ``batch_non_expert_share`` (the mean share of a
 batch's weight on non-expert rows over the refit's batches so far). Once per checkpoint, as ``leak``: where the saved
 weights' non-expert share sits, by step of the episode and (HalfCheetah) on tipped states (:func:`leak_figures`);
-as ``ess``: how many of a batch's rows its weights rest on (:func:`batch_ess`).
+as ``ess``: how many of a batch's rows its weights rest on (:func:`batch_ess`); as ``ess_by_kind``, the same for the
+weights of ``eq20-expert``, ``expert`` and ``eq20-episodes`` (where the weight sits among the rows each one keeps:
+``expert`` spreads it evenly over the expert rows, so its ``ess_share`` is their share of a batch); on Pendulum-v1,
+as ``fast_by_kind``, the share of those weights (and of the even-fast and even-slow ones) on the fast rows
+(:func:`fast_share`).
 
     MINARI_DATASETS_PATH=... python -m research.refit_probe --checkpoint A.zip --steps 300000 --eval-at 100000,300000
 """
@@ -48,7 +59,9 @@ from __future__ import annotations
 import argparse
 import fcntl
 import json
+import math
 import os
+import textwrap
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -80,7 +93,15 @@ REFITS = (
     "eq20-episodes",
     "eq20-episodes+fast",
     "eq20-episodes+slow",
+    "eq20-episodes-even-fast",
+    "eq20-episodes-even-slow",
+    "eq20-warm-episodes",
 )
+#: ``eq20-warm-episodes``' first refit steps, on every row's weight, before it keeps the split's rows only: as a run
+#: whose first split came after one interval (``episode_split_every``) of Eq. 20's weights.
+WARM_STEPS = 10_000
+#: The refit kinds whose weights' :func:`batch_ess` each checkpoint's row records (``ess_by_kind``).
+ESS_KINDS = ("eq20-expert", "expert", "eq20-episodes")
 #: Pendulum-v1's angular velocity (rad/s, at most 8) from which ``eq20-episodes+fast`` adds a row to the split's.
 FAST = 3.0
 #: A HalfCheetah-v5 episode above this return ran the expert's gait to the end (the expert's episodes score ~6,700).
@@ -105,7 +126,9 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor, 
     ``eq20`` (and ``eq20-std-head``) keeps them, ``eq20-expert`` sets the non-expert rows' to -inf, ``expert`` gives 0
     on expert rows, -inf elsewhere (a batch's weights are then uniform over its expert rows), ``eq20-sharp`` doubles
     them (squares the weights), ``eq20-episodes`` sets to -inf those of the rows not ``kept`` (:func:`split_rows`),
-    ``eq20-episodes+fast`` (``+slow``) those neither kept nor ``fast`` (nor slow: ``~fast``; :func:`fast_rows`).
+    ``eq20-episodes+fast`` (``+slow``) those neither kept nor ``fast`` (nor slow: ``~fast``; :func:`fast_rows`),
+    ``eq20-episodes-even-fast`` (``-even-slow``) keeps ``eq20-episodes``' scores but gives the kept fast (slow) rows
+    the log of the kept rows' mean weight, so each of them weighs what a kept row weighs on average.
     """
     if kind in ("eq20", "eq20-std-head"):
         return adv
@@ -115,12 +138,18 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor, 
         return th.where(expert, 0.0, -th.inf)
     if kind == "eq20-sharp":
         return 2.0 * adv
-    if kind == "eq20-episodes":
+    if kind in ("eq20-episodes", "eq20-warm-episodes"):  # the latter after its first WARM_STEPS (refit)
         return th.where(kept, adv, -th.inf)
     if kind in ("eq20-episodes+fast", "eq20-episodes+slow"):
         if fast is None:
             raise ValueError(f"refit kind {kind!r} needs the fast rows (Pendulum-v1 only)")
         return th.where(kept | (fast if kind.endswith("fast") else ~fast), adv, -th.inf)
+    if kind in ("eq20-episodes-even-fast", "eq20-episodes-even-slow"):
+        if fast is None:
+            raise ValueError(f"refit kind {kind!r} needs the fast rows (Pendulum-v1 only)")
+        even = kept & (fast if kind.endswith("fast") else ~fast)
+        mean_weight = th.logsumexp(adv[kept], 0) - math.log(int(kept.sum()))
+        return th.where(even, mean_weight, th.where(kept, adv, -th.inf))
     raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
 
 
@@ -224,6 +253,18 @@ def batch_ess(model: DemoDICE, scores: th.Tensor, batches: int = 500) -> dict[st
             "top_row_share": round(float(np.mean(top)), 4)}  # fmt: skip
 
 
+def fast_share(model: DemoDICE, scores: th.Tensor, fast: th.Tensor, batches: int = 500) -> dict[str, float]:
+    """How much of a batch's weight the fast rows hold (Pendulum-v1): over ``batches`` uniform union batches, the mean
+    share of the weight on ``fast`` rows (``weight``) and their mean share of the rows with any weight (``rows``).
+    ``scores``: (size,) a refit kind's (:func:`refit_scores`); ``fast``: (size,) bool (:func:`fast_rows`)."""
+    weight = rows = 0.0
+    weighted = th.isfinite(scores)
+    for idx, weights in uniform_batches(model, scores, batches):
+        weight += float(weights[fast[idx]].sum() / weights.sum()) / batches
+        rows += float((fast[idx] & weighted[idx]).sum() / weighted[idx].sum()) / batches
+    return {"weight": round(weight, 4), "rows": round(rows, 4)}
+
+
 def evaluate(model: DemoDICE, env_id: str, episodes: int) -> dict[str, Any]:
     """Deterministic episodes from env seeds 0..episodes-1: returns, pitch, score and the running count."""
     rolled = rollout_figures(model, env_id, episodes, kick=0, modes=("deterministic",))
@@ -276,6 +317,7 @@ def refit(
         )
     actor = policy.actor
     scores = refit_scores(adv, masks[0], kind, masks[1], masks[2])
+    first_scores = adv if kind == "eq20-warm-episodes" else scores  # for the first WARM_STEPS steps
     seed = 0 if model.seed is None else model.seed
     reinitialise(actor, seed)
     lr = model.actor_lr_schedule(1.0) if learning_rate is None else learning_rate  # the run's, unless given
@@ -284,10 +326,11 @@ def refit(
     out: dict[str, Any] = {}
     name, non_expert_share, start = refit_key(kind, net_arch, learning_rate), 0.0, time.perf_counter()
     for step in range(1, steps + 1):
+        step_scores = first_scores if step <= WARM_STEPS else scores
         idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
-        while th.isinf(scores[idx]).all():  # no row of this batch has weight (only with the masked kinds): draw again
+        while th.isinf(step_scores[idx]).all():  # no row of this batch has weight (only with the masked kinds): again
             idx = th.randint(len(buffer), (model.batch_size,), generator=generator)
-        batch_scores, batch = scores[idx], buffer.rows(idx)
+        batch_scores, batch = step_scores[idx], buffer.rows(idx)
         weights = self_normalized_weights(batch_scores)
         non_expert_share += float(weights[batch.source != SOURCE_EXPERT].sum()) / len(weights)
         loss = weighted_log_likelihood(actor.log_prob(batch.observations, batch.actions), weights)
@@ -383,8 +426,11 @@ def plot_steps(results: dict[str, Any], png: Path) -> None:
     rows = sorted(refitted, key=lambda row: row["checkpoint"])
     columns = min(3, len(rows))
     lines = -(-len(rows) // columns)
-    fig, axes = plt.subplots(lines, columns, figsize=(4.6 * columns, 3.4 * lines), sharey=True, squeeze=False)
     kinds = sorted({kind for row in rows for kind in row if kind.startswith(REFITS)})
+    legend_columns = min(3, len(kinds) + 1)
+    legend_inches = 0.25 * -(-(len(kinds) + 1) // legend_columns)  # a row of the legend per legend_columns lines
+    height = 3.4 * lines + legend_inches
+    fig, axes = plt.subplots(lines, columns, figsize=(4.6 * columns, height), sharey=True, squeeze=False)
     colors = {kind: plt.get_cmap("tab10")(i % 10) for i, kind in enumerate(kinds)}
     for ax, row in zip(np.ravel(axes), rows, strict=False):
         for kind in kinds:
@@ -394,15 +440,15 @@ def plot_steps(results: dict[str, Any], png: Path) -> None:
                         color=colors[kind], label=f"{kind} (the run's actor)" if kind in REFITS else kind)  # fmt: skip
         ax.axhline(row["saved"]["score"], color="gray", ls="--", lw=1, label="saved actor")
         label, *_, seed = row["checkpoint"].removesuffix(".zip").split("__")  # <label>__<env>__<task>__seed<n>
-        ax.set_title(f"{label}, {seed}, at {row['step'] // 1000}k", fontsize=8)
+        ax.set_title(textwrap.fill(f"{label}, {seed}, at {row['step'] // 1000}k", 60), fontsize=8)
         ax.set_xlabel("refit steps (k)")
         ax.set_ylabel("normalized score")
     for ax in np.ravel(axes)[len(rows) :]:
         ax.set_visible(False)
     handles = {label: handle for ax in np.ravel(axes) for handle, label in zip(*ax.get_legend_handles_labels(), strict=True)}
-    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles), frameon=False, fontsize=8)
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=legend_columns, frameon=False, fontsize=8)
     fig.suptitle("Fresh actors on a saved model's frozen Eq. 20 weights: score against refit steps")
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.tight_layout(rect=(0, (legend_inches + 0.1) / height, 1, 1))
     with whole_file(png) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
@@ -446,11 +492,21 @@ def main() -> None:
         if "ess" not in row:
             row["ess"] = batch_ess(model, adv)
             print(json.dumps({"ess": path.name, **row["ess"]}), flush=True)
+        if "ess_by_kind" not in row:
+            row["ess_by_kind"] = {kind: batch_ess(model, refit_scores(adv, expert_rows, kind, kept)) for kind in ESS_KINDS}
+            print(json.dumps({"ess_by_kind": path.name, **row["ess_by_kind"]}), flush=True)
+        fast = fast_rows(model, args.env)
+        if fast is not None and "fast_by_kind" not in row:
+            row["fast_by_kind"] = {
+                kind: fast_share(model, refit_scores(adv, expert_rows, kind, kept, fast), fast)
+                for kind in (*ESS_KINDS, "eq20-episodes-even-fast", "eq20-episodes-even-slow")
+            }
+            print(json.dumps({"fast_by_kind": path.name, **row["fast_by_kind"]}), flush=True)
         if "saved" not in row:
             row["saved"] = evaluate(model, args.env, args.episodes)
             print(json.dumps({"saved": path.name, **row["saved"]}), flush=True)
         merge_row(args.out, key, row)
-        masks = (expert_rows, kept, fast_rows(model, args.env))
+        masks = (expert_rows, kept, fast)
         for kind in kinds:
             figures = refit(model, adv, masks, kind, args.steps, eval_at, args.env, args.episodes, net_arch, lr)
             name = refit_key(kind, net_arch, lr)

@@ -11,7 +11,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from research.refit_probe import REFITS, batch_ess, merge_row, refit_key, refit_scores, reinitialise
+from research.refit_probe import REFITS, batch_ess, fast_share, merge_row, refit_key, refit_scores, reinitialise
 from sb3_demodice.common.losses import self_normalized_weights
 from sb3_demodice.common.policies import SquashedGaussianActor
 
@@ -31,8 +31,17 @@ def test_each_refit_keeps_the_weight_its_docstring_says() -> None:
     fast = th.tensor([False, False, True, False])  # Pendulum-v1's fast rows
     assert th.equal(refit_scores(adv, expert, "eq20-episodes+fast", kept, fast), th.tensor([0.5, -1.0, 2.0, -th.inf]))
     assert th.equal(refit_scores(adv, expert, "eq20-episodes+slow", kept, fast), th.tensor([0.5, -1.0, -th.inf, 0.0]))
-    with pytest.raises(ValueError, match="Pendulum-v1 only"):
-        refit_scores(adv, expert, "eq20-episodes+fast", kept)
+    three = th.tensor([True, True, True, False])
+    even_fast = refit_scores(adv, expert, "eq20-episodes-even-fast", three, fast)
+    assert float(th.exp(even_fast[2])) == pytest.approx(float(th.exp(adv[:3]).mean()))  # the kept rows' mean weight
+    assert th.equal(even_fast[:2], adv[:2]) and even_fast[3] == -th.inf  # the other kept rows keep Eq. 20's scores
+    even_slow = refit_scores(adv, expert, "eq20-episodes-even-slow", kept, fast)
+    assert even_slow[0] == even_slow[1] and th.isinf(even_slow[2:]).all()  # the split's two slow rows: one weight
+    warm = refit_scores(adv, expert, "eq20-warm-episodes", kept)  # after its warm steps (on adv) the split's rows
+    assert th.equal(warm, refit_scores(adv, expert, "eq20-episodes", kept))
+    for kind in ("eq20-episodes+fast", "eq20-episodes-even-fast"):
+        with pytest.raises(ValueError, match="Pendulum-v1 only"):
+            refit_scores(adv, expert, kind, kept)
     for kind in REFITS:  # every kind the command line accepts has its weights
         assert refit_scores(adv, expert, kind, kept, fast).shape == adv.shape
     with pytest.raises(ValueError, match="unknown refit kind"):
@@ -76,3 +85,11 @@ def test_batch_ess_counts_the_rows_a_batch_rests_on() -> None:
     assert even == {"ess_share": 1.0, "ess_share_p10": 1.0, "top_row_share": 0.125}  # equal weights: every row counts
     peaked = batch_ess(model, th.tensor([50.0] + [0.0] * 3), batches=200)  # one row of four outweighs the rest
     assert peaked["ess_share"] < 0.5 and peaked["top_row_share"] > 0.5
+    wide = cast(Any, SimpleNamespace(batch_size=64))  # half the rows weightless; 64 rows: no batch without a weighted one
+    masked = batch_ess(wide, th.tensor([0.0, -th.inf] * 50), batches=200)
+    assert 0.4 < masked["ess_share"] < 0.6
+    # a weightless half and a weighted half, a tenth of the latter fast
+    scores = th.where(th.arange(100) % 2 == 0, th.where(th.arange(100) % 20 == 0, 2.0, 0.0), -th.inf)
+    share = fast_share(wide, scores, th.arange(100) % 20 == 0, batches=200)
+    assert 0.08 < share["rows"] < 0.12 and share["weight"] > 0.3  # e^2 = 7.4 times a slow row's weight: 45%
+    assert fast_share(wide, scores, th.zeros(100, dtype=th.bool), batches=5) == {"weight": 0.0, "rows": 0.0}
