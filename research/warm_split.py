@@ -14,6 +14,7 @@ One claim-format JSON in ``--out`` (its ``config`` adds ``first_split_at``), wri
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -54,6 +55,9 @@ def main() -> None:
     every = int(config.get("episode_split_every", 0))
     if every <= 0 or a.warmup <= 0 or a.warmup % a.eval:
         p.error(f"needs episode_split_every > 0 in --label (got {every}) and --warmup a positive multiple of --eval")
+    target = a.out / f"{spec.name}.json"  # the claim grid's member name: never write over the grid's own run
+    if target.exists() and json.loads(target.read_text())["config"].get("first_split_at") != a.warmup:
+        p.error(f"{target} holds another run (not one with its first split at {a.warmup}): give another --out")
     th.set_num_threads(1)
     expert, imperfect = task_data(a.env, a.task)
     data = data_record(expert, imperfect)

@@ -1,6 +1,6 @@
 """What a result was made with: the installed versions of the packages it depends on, and the CPU kernels torch
 picked. Two runs of one seed on the same data agree to the bit only where these agree; where they differ, float
-rounding differs and an offline actor's training can drift apart by as much as one seed from another."""
+rounding differs, and a training run's single evaluations can drift apart by several points."""
 
 from __future__ import annotations
 
