@@ -282,14 +282,14 @@ def run_group(specs: Sequence[RunSpec], log_folder: str | Path, last_k: int = LA
     with open(Path(log_folder) / f"{specs[0].name}.batch.log", "w") as out, contextlib.redirect_stdout(out):
         outcomes = zoo.train_batched(argvs)
     seconds = time.perf_counter() - start
-    results = []
+    results, environment = [], run_environment()  # one process, one environment for every member
     for spec, outcome in zip(specs, outcomes, strict=True):
         if isinstance(outcome, Exception):
             results.append({"name": spec.name, "error": str(outcome)})
             continue
         result = run_result(outcome, last_k)
         result.update(
-            name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), **run_environment(),
+            name=spec.name, label=spec.algo, overrides=spec.overrides, spec=asdict(spec), **environment,
             seconds=seconds / len(specs), batched_with=[s.name for s in specs if s is not spec],
         )  # fmt: skip
         results.append(result)
