@@ -77,6 +77,9 @@ VARIANTS: dict[str, Callable[[str], str]] = {
 #: Options run outside the grid (with ``research.claim_cells``), named in the tables as the grid's variants are.
 NAMED_OPTIONS: dict[str, Callable[[str], str]] = {
     "penalty=0.1,episode split": lambda env: "@discriminator_gradient_penalty=0.1@episode_split_every=10000",
+    "penalty=0.1,episode split,warm-up": lambda env: (
+        "@discriminator_gradient_penalty=0.1@episode_split_every=10000@episode_split_warmup=10000"
+    ),
 }
 
 

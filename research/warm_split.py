@@ -1,14 +1,15 @@
-"""The episode split with its first split after a warm-up: one member of ``research/claim_cells.py``'s grid whose
-actor weighs every row (the paper's Eq. 20) for its first ``--warmup`` updates and then keeps the split's rows, the
-split made every ``episode_split_every`` updates from there on (at ``--warmup``, then each interval after it) instead
-of from update 0. A diagnostic, not an option of the package: whether a seed whose first split, made with an
-untrained critic, kept no random episode (Pendulum-v1 M3 seed 0) is late because of that first split.
+"""The episode split with its first split after a warm-up, as one standalone member (no batch) of
+``research/claim_cells.py``'s grid: DemoDICE's ``episode_split_warmup`` option, with the split entry's JSON name and
+its ``config`` adding ``first_split_at``, the form of the warm-up's first runs (research/results/split_seed0). The
+actor weighs every row (the paper's Eq. 20) for its first ``--warmup`` updates; the splits are at ``--warmup`` and
+every ``episode_split_every`` updates after it. The grid's own runs of the option are batched: ``claim_cells`` with
+``--label ...@episode_split_warmup=W``.
 
     MINARI_DATASETS_PATH=... python -m research.warm_split --env Pendulum-v1 \
         --label demodice@discriminator_gradient_penalty=0.1@episode_split_every=10000 --seed 0 --warmup 10000 \
         --steps 50000 --out research/results/warm_split
 
-One claim-format JSON in ``--out`` (its ``config`` adds ``first_split_at``), written after each evaluation.
+One claim-format JSON in ``--out``, written after each evaluation.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def main() -> None:
     p.add_argument("--task", default="M3")
     p.add_argument("--label", required=True, help="a DemoDICE sweep entry with episode_split_every > 0")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--warmup", type=int, default=10_000, help="updates before the first split (a multiple of --eval)")
+    p.add_argument("--warmup", type=int, default=10_000, help="updates before the first split")
     p.add_argument("--steps", type=int, required=True)
     p.add_argument("--eval", type=int, default=10_000)
     p.add_argument("--episodes", type=int, default=10)
@@ -53,22 +54,20 @@ def main() -> None:
         p.error(f"--label {a.label}: a DemoDICE entry is needed, got {spec.base_algo}")
     config = member_config("demodice", spec)
     every = int(config.get("episode_split_every", 0))
-    if every <= 0 or a.warmup <= 0 or a.warmup % a.eval:
-        p.error(f"needs episode_split_every > 0 in --label (got {every}) and --warmup a positive multiple of --eval")
+    if every <= 0 or a.warmup <= 0 or "episode_split_warmup" in config:
+        p.error(f"needs episode_split_every > 0 in --label (got {every}), no episode_split_warmup there, and --warmup > 0")
     target = a.out / f"{spec.name}.json"  # the claim grid's member name: never write over the grid's own run
     if target.exists() and json.loads(target.read_text())["config"].get("first_split_at") != a.warmup:
         p.error(f"{target} holds another run (not one with its first split at {a.warmup}): give another --out")
     th.set_num_threads(1)
     expert, imperfect = task_data(a.env, a.task)
     data = data_record(expert, imperfect)
-    model = DemoDICE("MlpPolicy", a.env, expert, imperfect, seed=a.seed, **{**config, "episode_split_every": 0})
+    model = DemoDICE("MlpPolicy", a.env, expert, imperfect, seed=a.seed, episode_split_warmup=a.warmup, **config)
     record = {**config, "first_split_at": a.warmup}
     evals: Evals = {0: {key: [] for key in EVAL_KEYS}}
     environments = environment_history(a.out, [spec], [0], run_environment())
     start = time.perf_counter()
     while model.num_timesteps < a.steps:
-        if model.num_timesteps >= a.warmup:  # the first update from here splits (no rows kept yet), then every interval
-            model.episode_split_every = every
         model.learn(a.eval, reset_num_timesteps=False, log_interval=0)
         evaluate_members([model], [spec], a.env, a.episodes, evals)
         seconds = time.perf_counter() - start

@@ -31,6 +31,7 @@ CASES: list[tuple[type, dict[str, Any], dict[str, list[Any]]]] = [
     (DemoDICE, {"discriminator_action_input": "scaled"}, {"alpha": [0.0, 0.05, 0.5]}),
     (DemoDICE, {"discriminator_gradient_penalty": 0.0}, {"expert_bc_coef": [0.5, 1.0, 3.0]}),
     (DemoDICE, {"episode_split_every": 2}, {"alpha": [0.0, 0.05, 0.5]}),
+    (DemoDICE, {"episode_split_every": 2, "episode_split_warmup": 3}, {"critic_learning_rate": [3e-4, 1e-3, 3e-3]}),
     (BC, {}, {"beta": [0.1, 0.5, 0.9], "learning_rate": [1e-4, 3e-4, 1e-3]}),
     (ISWBC, {}, {"weight_threshold": [0.0, 0.5, 1.0]}),
     (ValueDICE, {}, {"learning_rate": [1e-5, 1e-4, 1e-3], "replay_regularization": [0.0, 0.1, 1.0]}),

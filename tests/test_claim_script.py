@@ -47,6 +47,8 @@ def test_grid_has_the_cells_budgets_and_variants(claim: ModuleType) -> None:
     wide_split = claim.variant_label(f"{split}@{claim.WIDE}", "Pendulum-v1")
     assert wide_split == "demodice (penalty=0.1,episode split, [256, 256])"
     assert claim.variant_label(f"bc@beta=0.5@{claim.WIDE}", "Pendulum-v1") == "bc@beta=0.5 [256, 256]"
+    warm = claim.variant_label(f"{split}@episode_split_warmup=10000", "InvertedPendulum-v5")
+    assert warm == "demodice (penalty=0.1,episode split,warm-up)"
     assert not any("episode_split_every" in s.algo for s in grid)
     wide = claim.build_grid(["HalfCheetah-v5"], ["M3"], [0], wide=True)
     assert sum(claim.WIDE in s.algo for s in wide) == 3

@@ -643,6 +643,28 @@ def test_episode_split_option_masks_the_lower_episodes(pendulum_datasets: dict[s
         DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=True)
 
 
+def test_episode_split_warmup_delays_the_first_split(pendulum_datasets: dict[str, str]) -> None:
+    """episode_split_warmup=W: Eq. 20 on every row for W actor updates (the paper's run exactly), then splits at W,
+    W + N, ...; a W > 0 without the split, or not a count, is refused."""
+    expert, imperfect = pendulum_task(pendulum_datasets)
+    kwargs: dict[str, Any] = {"policy_kwargs": {"net_arch": [32, 32]}, "seed": 0, "batch_size": 64}
+    paper = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **kwargs).learn(4)
+    model = DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, episode_split_every=3, episode_split_warmup=4, **kwargs)
+    splits = []
+    original = model._split
+    model._split = lambda: (splits.append(model._n_updates), original())[1]  # type: ignore[method-assign]
+    model.learn(4)
+    assert splits == [] and model._kept_rows is None
+    for a, b in zip(paper.policy.parameters(), model.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    model.learn(6, reset_num_timesteps=False)
+    assert splits == [4, 7] and model._kept_rows is not None and 0 < int(model._kept_rows.sum()) < len(model._kept_rows)
+    for bad in ({"episode_split_warmup": 5}, {"episode_split_every": 3, "episode_split_warmup": -1},
+                {"episode_split_every": 3, "episode_split_warmup": True}):  # fmt: skip
+        with pytest.raises(ValueError, match="episode_split_warmup must be an int >= 0, and above 0 only with"):
+            DemoDICE("MlpPolicy", "Pendulum-v1", expert, imperfect, **bad)
+
+
 def test_episode_split_keeping_only_weightless_rows_is_the_paper(pendulum_datasets: dict[str, str]) -> None:
     """A batch whose kept rows all weigh 0 (transitions into the absorbing state, adv -inf) keeps Eq. 20's weights,
     alone and batched: kept rows that are only such rows train as the paper does, with finite losses."""

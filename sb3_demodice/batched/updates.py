@@ -259,7 +259,10 @@ class BatchedDemoDICE(BatchedUpdate):
         "alpha", "gamma", "learning_rate", "critic_learning_rate", "discriminator_learning_rate",
         "discriminator_gradient_penalty", "nu_gradient_penalty", "expert_bc_coef",
     )  # fmt: skip
-    shared = (*BatchedUpdate.shared, "pretrain_discriminator_steps", "absorbing_reward", "episode_split_every")
+    shared = (
+        *BatchedUpdate.shared, "pretrain_discriminator_steps", "absorbing_reward",
+        "episode_split_every", "episode_split_warmup",
+    )  # fmt: skip
 
     @classmethod
     def validate(cls, models: Sequence[OfflineAlgorithm]) -> None:
@@ -284,7 +287,7 @@ class BatchedDemoDICE(BatchedUpdate):
         self.any_ratio, self.any_into = bool(self.ratio_set.any()), bool(self.ratio_into.any())
         self.pretrain = models[0].pretrain_discriminator_steps
         self.weight_sums = th.zeros(len(models), 4, device=self.device)
-        self.split_every = models[0].episode_split_every
+        self.split_every, self.split_warmup = models[0].episode_split_every, models[0].episode_split_warmup
         self.kept: th.Tensor | None = None  # (K, N): member i's kept rows, from each model's own ``_kept_rows``
         if self.split_every and all(m._kept_rows is not None for m in models):
             self._gather_kept()
@@ -318,7 +321,8 @@ class BatchedDemoDICE(BatchedUpdate):
                 union_logits = self.net(disc, self.discriminator_inputs(self.union, u)).squeeze(-1)
             losses, names = [], ()
         nu_loss, adv = self._nu_loss(draws, union_logits, records)
-        if self.split_every and (self.kept is None or (n_updates - self.pretrain) % self.split_every == 0):
+        since = n_updates - self.pretrain - self.split_warmup  # the split's schedule (DemoDICE.train)
+        if self.split_every and since >= 0 and (self.kept is None or since % self.split_every == 0):
             self._split(records)
         losses += [nu_loss, self._actor_loss(draws, adv, records)]
         return th.stack(losses).sum(), (*names, "nu", "actor"), records

@@ -123,6 +123,11 @@ def weight_source_sums(weights: th.Tensor, source: th.Tensor) -> th.Tensor:
     return th.stack([(weights * expert).sum(), expert.sum(), (weights * non_expert).sum(), non_expert.sum()])
 
 
+def _is_count(value: object) -> bool:
+    """An int (not a bool) >= 0."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= 0)
+
+
 class DemoDICE(OfflineAlgorithm):
     """DemoDICE (Kim et al., "DemoDICE: Offline Imitation Learning with Supplementary Imperfect Demonstrations",
     ICLR 2022; official code https://github.com/KAIST-AILab/imitation-dice).
@@ -177,6 +182,10 @@ class DemoDICE(OfflineAlgorithm):
         episodes (a batch with no row of the upper group of nonzero weight keeps Eq. 20's weights). c and nu train as
         in the paper.
         Each split is one pass over D^U (records ``train/split_episodes_kept``, the share of D^U's episodes kept)
+    :param episode_split_warmup: with ``episode_split_every`` = N, the actor updates W before the first split (a
+        departure of that option, an option itself). 0, the default, splits at the first actor update, with an untrained
+        c and nu; W > 0 keeps Eq. 20's weights on every row for the first W actor updates and splits at W, W + N,
+        W + 2N, ...
     :param kwargs: see :class:`~sb3_demodice.common.offline_algorithm.OfflineAlgorithm` (``absorbing``,
         ``normalize_observations``, ``policy_kwargs``, ...); absorbing states are on by default
     """
@@ -209,6 +218,7 @@ class DemoDICE(OfflineAlgorithm):
         discriminator_action_input: str = "raw",
         expert_bc_coef: float = 0.0,
         episode_split_every: int = 0,
+        episode_split_warmup: int = 0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -218,11 +228,16 @@ class DemoDICE(OfflineAlgorithm):
             raise ValueError("Gradient penalty coefficients and pretrain_discriminator_steps must be >= 0.")
         if not expert_bc_coef >= 0:
             raise ValueError(f"expert_bc_coef must be >= 0 (0: the paper's actor loss), got {expert_bc_coef}.")
-        integral = isinstance(episode_split_every, (int, np.integer)) and not isinstance(episode_split_every, bool)
-        if not integral or episode_split_every < 0:
+        if not _is_count(episode_split_every):
             raise ValueError(
                 "episode_split_every must be an int >= 0 (0: the paper's actor weights on every row), "
                 f"got {episode_split_every!r}."
+            )
+        if not _is_count(episode_split_warmup) or (episode_split_warmup and not episode_split_every):
+            raise ValueError(
+                "episode_split_warmup must be an int >= 0, and above 0 only with episode_split_every > 0 (it delays the "
+                f"first split), got episode_split_warmup={episode_split_warmup!r}, "
+                f"episode_split_every={episode_split_every!r}."
             )
         if absorbing_reward not in ABSORBING_REWARDS:
             raise ValueError(f"absorbing_reward must be one of {ABSORBING_REWARDS}, got {absorbing_reward!r}.")
@@ -244,6 +259,7 @@ class DemoDICE(OfflineAlgorithm):
         self.discriminator_action_input = discriminator_action_input
         self.expert_bc_coef = expert_bc_coef
         self.episode_split_every = int(episode_split_every)
+        self.episode_split_warmup = int(episode_split_warmup)
         self._kept_rows: th.Tensor | None = None
         self._absorbing_log_ratio = math.nan
         self._weight_sums: th.Tensor | None = None
@@ -393,11 +409,11 @@ class DemoDICE(OfflineAlgorithm):
             nu_loss, adv = self._nu_loss(expert, union, reward, into_absorbing)
             kept = None
             if self.episode_split_every:
-                actor_updates = self._n_updates - self.pretrain_discriminator_steps
-                if self._kept_rows is None or actor_updates % self.episode_split_every == 0:
+                since = self._n_updates - self.pretrain_discriminator_steps - self.episode_split_warmup
+                if since >= 0 and (self._kept_rows is None or since % self.episode_split_every == 0):
                     self._split()
-                assert self._kept_rows is not None
-                kept = self._kept_rows[union_idx]
+                if self._kept_rows is not None:  # None in the warm-up: Eq. 20 on every row
+                    kept = self._kept_rows[union_idx]
             losses += [nu_loss, self._actor_loss(expert, union, adv, kept)]
             self._optimize(th.stack(losses).sum(), *names, "nu", "actor")
 
