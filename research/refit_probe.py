@@ -140,16 +140,14 @@ def refit_scores(adv: th.Tensor, expert: th.Tensor, kind: str, kept: th.Tensor, 
         return 2.0 * adv
     if kind in ("eq20-episodes", "eq20-warm-episodes"):  # the latter after its first WARM_STEPS (refit)
         return th.where(kept, adv, -th.inf)
-    if kind in ("eq20-episodes+fast", "eq20-episodes+slow"):
+    if kind in ("eq20-episodes+fast", "eq20-episodes+slow", "eq20-episodes-even-fast", "eq20-episodes-even-slow"):
         if fast is None:
             raise ValueError(f"refit kind {kind!r} needs the fast rows (Pendulum-v1 only)")
-        return th.where(kept | (fast if kind.endswith("fast") else ~fast), adv, -th.inf)
-    if kind in ("eq20-episodes-even-fast", "eq20-episodes-even-slow"):
-        if fast is None:
-            raise ValueError(f"refit kind {kind!r} needs the fast rows (Pendulum-v1 only)")
-        even = kept & (fast if kind.endswith("fast") else ~fast)
+        chosen = fast if kind.endswith("fast") else ~fast
+        if "+" in kind:
+            return th.where(kept | chosen, adv, -th.inf)
         mean_weight = th.logsumexp(adv[kept], 0) - math.log(int(kept.sum()))
-        return th.where(even, mean_weight, th.where(kept, adv, -th.inf))
+        return th.where(kept & chosen, mean_weight, th.where(kept, adv, -th.inf))
     raise ValueError(f"unknown refit kind {kind!r}; use one of {REFITS}")
 
 
