@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -48,10 +49,44 @@ def results_dir(tmp_path: Path) -> Path:
 
 def test_curve_is_mean_and_standard_error_over_seeds(results_dir: Path) -> None:
     runs = [r for r in load_results([results_dir]) if r["label"] == "demodice" and r["task"] == "M1"]
-    steps, mean, se = curve(runs)
+    steps, mean, se, count = curve(runs)
     assert steps.tolist() == [1000, 2000, 3000, 4000, 5000]
     assert mean[-1] == pytest.approx(92.0)
     assert se[-1] == pytest.approx(2.0 / np.sqrt(3))
+    assert count.tolist() == [3] * 5
+
+
+def extended(result: dict[str, Any], steps: int) -> dict[str, Any]:
+    """``result`` evaluated ``steps`` more times, every 1000 steps, each score 100."""
+    evaluations = result["eval"]
+    more = [evaluations["timesteps"][-1] + 1000 * (k + 1) for k in range(steps)]
+    timesteps, means = evaluations["timesteps"] + more, evaluations["mean_normalized_score"] + [100.0] * steps
+    return {**result, "eval": {**evaluations, "timesteps": timesteps, "mean_normalized_score": means}}
+
+
+def test_curve_goes_on_over_the_seeds_that_ran_longer(results_dir: Path) -> None:
+    """Seed 0 ran to 7000, seeds 1-2 to 5000: the curve reaches 7000, over seed 0 alone past 5000."""
+    runs = [r for r in load_results([results_dir]) if r["label"] == "demodice" and r["task"] == "M1"]
+    runs = [extended(run, 2) if run["seed"] == 0 else run for run in runs]
+    steps, mean, se, count = curve(runs)
+    assert steps.tolist()[-3:] == [5000, 6000, 7000]
+    assert count.tolist() == [3, 3, 3, 3, 3, 1, 1]
+    assert mean[4] == pytest.approx(92.0) and mean[-1] == pytest.approx(100.0)
+    assert se[-1] == 0.0
+
+
+def test_the_legend_names_the_fainter_part_only_where_a_curve_has_one(results_dir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    results = load_results([results_dir])
+    longer = [extended(r, 2) if r["seed"] == 0 and r["label"] == "demodice" else r for r in results]
+    legends = []
+    for figure_results in (results, longer):
+        fig = curves_figure(figure_results)
+        legends.append([text.get_text() for text in fig.legends[0].get_texts()])
+        plt.close(fig)
+    assert legends[0] == ["bc@beta=0", "demodice"]
+    assert legends[1] == ["bc@beta=0", "demodice", "fainter lines: fewer seeds"]
 
 
 def test_table_rows_and_columns(results_dir: Path) -> None:

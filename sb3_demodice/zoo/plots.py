@@ -96,12 +96,25 @@ def mean_se(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return values.mean(axis=0), se
 
 
-def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gradient steps (T,), mean (T,) and s.e. (T,) of the normalized score over seeds, cut to the shortest run."""
-    length = min(len(run["eval"]["timesteps"]) for run in runs)
-    scores = np.array([run["eval"]["mean_normalized_score"][:length] for run in runs], dtype=np.float64)
-    mean, se = mean_se(scores)
-    return np.asarray(runs[0]["eval"]["timesteps"][:length]), mean, se
+def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gradient steps (T,), mean (T,), s.e. (T,) and seed count (T,) of the normalized score, as far as the longest run.
+
+    Each step's mean and s.e. are over the runs evaluated at it, so where some seeds ran longer than others the curve
+    goes on over those alone (its count drops).
+    """
+    by_step: dict[int, list[float]] = defaultdict(list)
+    for run in runs:
+        for step, score in zip(run["eval"]["timesteps"], run["eval"]["mean_normalized_score"], strict=True):
+            by_step[int(step)].append(float(score))
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    stats = [mean_se(np.array(by_step[int(step)])[:, None]) for step in steps]
+    mean = np.array([m[0] for m, _ in stats])
+    se = np.array([e[0] for _, e in stats])
+    return steps, mean, se, np.array([len(by_step[int(step)]) for step in steps])
+
+
+#: Opacity of a curve's part where fewer seeds reached than at its start, and that part's legend entry.
+FEWER_SEEDS_ALPHA, FEWER_SEEDS_LABEL = 0.4, "fainter lines: fewer seeds"
 
 
 #: Characters of the figure title per inch of figure width (matplotlib's "large" suptitle, ~14 pt).
@@ -131,6 +144,10 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
 
     panels = group(results)
     labels = sorted({label for lines in panels.values() for label in lines})
+    curves = {(key, label): curve(runs) for key, lines in panels.items() for label, runs in lines.items()}
+    # whether some curve goes on over fewer seeds than it starts with (the legend then says what its fainter part is)
+    fewer_seeds = any(count[-1] < count[0] for _, _, _, count in curves.values())
+    names = [*labels, FEWER_SEEDS_LABEL] if fewer_seeds else labels
     # one color and line style per label: tab10's colors, then again dashed, then dotted (30 distinct lines)
     dashes: tuple[Literal["-", "--", ":"], ...] = ("-", "--", ":")
     styles = {label: (plt.get_cmap("tab10")(i % 10), dashes[i // 10 % 3]) for i, label in enumerate(labels)}
@@ -138,18 +155,23 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
     rows = -(-len(panels) // cols)
     # the legend gets as many columns as its longest label allows, and the figure grows by its rows (and widens to
     # the longest label where one column would not fit)
-    entry = LEGEND_ENTRY_INCHES + LEGEND_INCHES_PER_CHAR * max(map(len, labels))
+    entry = LEGEND_ENTRY_INCHES + LEGEND_INCHES_PER_CHAR * max(map(len, names))
     width = max(4.2 * cols, entry + 0.3)
-    ncol = max(1, min(len(labels), 5, int(width / entry)))
-    legend_height = LEGEND_INCHES_PER_ROW * -(-len(labels) // ncol) + 0.15
+    ncol = max(1, min(len(names), 5, int(width / entry)))
+    legend_height = LEGEND_INCHES_PER_ROW * -(-len(names) // ncol) + 0.15
     height = 3.3 * rows + 0.6 + legend_height
     fig, axes = plt.subplots(rows, cols, figsize=(width, height), squeeze=False, sharey=True)
     for index, (ax, ((env, task), lines)) in enumerate(zip(axes.flat, panels.items(), strict=False)):
         seeds = sorted({len(runs) for runs in lines.values()})
-        for label, runs in sorted(lines.items()):
-            steps, mean, se = curve(runs)
+        for label in sorted(lines):
+            steps, mean, se, count = curves[((env, task), label)]
             color, dash = styles[label]
-            ax.plot(steps, mean, color=color, linestyle=dash, label=label)
+            full = count == count[0]  # every seed reached these steps; the rest is drawn fainter
+            last_full = int(np.flatnonzero(full)[-1])
+            ax.plot(steps[: last_full + 1], mean[: last_full + 1], color=color, linestyle=dash, label=label)
+            if last_full + 1 < len(steps):
+                fewer = slice(last_full, None)  # joined to the full part at its last step
+                ax.plot(steps[fewer], mean[fewer], color=color, linestyle=dash, alpha=FEWER_SEEDS_ALPHA)
             ax.fill_between(steps, mean - se, mean + se, color=color, alpha=0.2, linewidth=0)
         for level in (0.0, 100.0):
             ax.axhline(level, color="gray", linestyle=":", linewidth=0.8)
@@ -162,7 +184,9 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
         ax.set_visible(False)
     # one legend for the figure, below the panels, so no line is hidden behind it
     handles = [plt.Line2D([], [], color=color, linestyle=dash, linewidth=2) for color, dash in styles.values()]
-    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize="small", frameon=False)
+    if fewer_seeds:
+        handles.append(plt.Line2D([], [], linestyle="none"))  # a note, not a line: no color to mistake for a label's
+    fig.legend(handles, names, loc="lower center", ncol=ncol, fontsize="small", frameon=False)
     top = 1.0
     if title:
         wrapped = textwrap.fill(title, width=int(TITLE_CHARS_PER_INCH * fig.get_figwidth()))
