@@ -123,6 +123,8 @@ TITLE_CHARS_PER_INCH = 8
 TITLE_INCHES_PER_LINE = 0.28
 #: A legend entry's width: its line and padding, plus its label at this many inches per character (small font).
 LEGEND_ENTRY_INCHES, LEGEND_INCHES_PER_CHAR = 0.7, 0.07
+#: The narrowest figure, in inches (matplotlib's default width): a one-panel figure's long x axis stays readable.
+MIN_WIDTH_INCHES = 6.4
 #: Height of one legend row, in inches (small font plus spacing).
 LEGEND_INCHES_PER_ROW = 0.22
 
@@ -156,7 +158,7 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
     # the legend gets as many columns as its longest label allows, and the figure grows by its rows (and widens to
     # the longest label where one column would not fit)
     entry = LEGEND_ENTRY_INCHES + LEGEND_INCHES_PER_CHAR * max(map(len, names))
-    width = max(4.2 * cols, entry + 0.3)
+    width = max(4.2 * cols, entry + 0.3, MIN_WIDTH_INCHES)
     ncol = max(1, min(len(names), 5, int(width / entry)))
     legend_height = LEGEND_INCHES_PER_ROW * -(-len(names) // ncol) + 0.15
     height = 3.3 * rows + 0.6 + legend_height
