@@ -106,11 +106,9 @@ def curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     for run in runs:
         for step, score in zip(run["eval"]["timesteps"], run["eval"]["mean_normalized_score"], strict=True):
             by_step[int(step)].append(float(score))
-    steps = np.array(sorted(by_step), dtype=np.int64)
-    stats = [mean_se(np.array(by_step[int(step)])[:, None]) for step in steps]
-    mean = np.array([m[0] for m, _ in stats])
-    se = np.array([e[0] for _, e in stats])
-    return steps, mean, se, np.array([len(by_step[int(step)]) for step in steps])
+    steps = sorted(by_step)
+    stats = np.array([mean_se(np.array(by_step[step])) for step in steps])  # (T, 2): mean and s.e. per step
+    return np.array(steps, dtype=np.int64), stats[:, 0], stats[:, 1], np.array([len(by_step[step]) for step in steps])
 
 
 #: Opacity of a curve's part where fewer seeds reached than at its start, and that part's legend entry.
@@ -168,8 +166,7 @@ def curves_figure(results: list[dict[str, Any]], title: str | None = None) -> Fi
         for label in sorted(lines):
             steps, mean, se, count = curves[((env, task), label)]
             color, dash = styles[label]
-            full = count == count[0]  # every seed reached these steps; the rest is drawn fainter
-            last_full = int(np.flatnonzero(full)[-1])
+            last_full = int(np.flatnonzero(count == count[0])[-1])  # every seed reached it; what follows is fainter
             ax.plot(steps[: last_full + 1], mean[: last_full + 1], color=color, linestyle=dash, label=label)
             if last_full + 1 < len(steps):
                 fewer = slice(last_full, None)  # joined to the full part at its last step
